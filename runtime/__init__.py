@@ -1,0 +1,1 @@
+"""How messages flow: bus, node API, launcher/supervisor, recorder, replay, verification, viewers."""

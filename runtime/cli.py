@@ -1,0 +1,172 @@
+"""The ``qam`` command: a thin typer layer over the runtime (every command is a function call)."""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from runtime.console import Console
+from runtime.errors import QamError
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_enable=False,
+                  help="qam: robotic quality assessment runtime (zenoh bus, MCAP recording, deterministic replay).")
+schema_app = typer.Typer(help="Print JSON Schemas.", no_args_is_help=True)
+app.add_typer(schema_app, name="schema")
+_state = {"quiet": False, "verbose": False}
+
+
+@app.callback()
+def _main(quiet: bool = typer.Option(False, "-q", "--quiet", help="no progress or info output"),
+          verbose: bool = typer.Option(False, "-v", "--verbose", help="also show nodes' info/debug logs")) -> None:
+    _state.update(quiet=quiet, verbose=verbose)
+
+
+def _console() -> Console:
+    return Console(quiet=_state["quiet"], verbose=_state["verbose"])
+
+
+@app.command()
+def run(mission: Optional[Path] = typer.Argument(None, help="mission file (default: missions/default.yaml)"),
+        out: Optional[Path] = typer.Option(None, "--out", help="run folder (default: recordings/<mission>-<UTC>)"),
+        seed: Optional[int] = typer.Option(None, "--seed", help="override the mission seed"),
+        duration: Optional[float] = typer.Option(None, "--duration", help="override duration_s (sim seconds)"),
+        host: str = typer.Option("local", "--host", help="start only the nodes placed on this host"),
+        join: list[str] = typer.Option([], "--join", help="join a run on another launcher (zenoh endpoint)"),
+        namespace: Optional[str] = typer.Option(None, "--namespace", help="bus namespace (default: run folder name)"),
+        rerun: Optional[str] = typer.Option(None, "--rerun", help="log live to Rerun: 'spawn' a viewer or 'save' an .rrd")) -> None:
+    """Run a mission: start every node, supervise, record everything."""
+    from runtime.mission import load_mission
+    from runtime.rundir import namespace_for, new_run_dir, save_mission
+    from runtime.supervisor import Supervisor
+
+    m = load_mission(mission, seed)
+    if duration is not None:
+        from runtime.mission import with_builtin_clock
+        nodes = [n for n in m.nodes if not (n.name == "clock" and m.clock.provider == "builtin")]
+        m = with_builtin_clock(m.model_copy(update={"duration_s": duration, "nodes": nodes}))
+    if rerun not in (None, "spawn", "save"):
+        raise QamError(f"--rerun takes 'spawn' or 'save', not {rerun!r}")
+    run_dir = new_run_dir(m, out)
+    ns = namespace or namespace_for(run_dir)
+    from runtime.mission import DEFAULT_MISSION
+    source = (mission or DEFAULT_MISSION).read_text()
+    sup = Supervisor(m, run_dir, ns, host=host, join=join, console=_console(), rerun=rerun)
+    m = m.model_copy(update={"bus": m.bus.model_copy(update={"listen": sup.listen or m.bus.listen})})
+    sup.mission = m
+    save_mission(run_dir, m, source)
+    raise typer.Exit(sup.run())
+
+
+@app.command()
+def validate(mission: Path = typer.Argument(..., help="mission file")) -> None:
+    """Check a mission file (schema, components, wiring) without running it."""
+    from runtime.mission import load_mission
+
+    m = load_mission(mission)
+    _console().info(f"{mission}: valid mission {m.name!r} with {len(m.nodes)} node(s)")
+
+
+@schema_app.command("mission")
+def schema_mission() -> None:
+    """JSON Schema of the mission file."""
+    from schemas.mission import Mission
+
+    typer.echo(json.dumps(Mission.model_json_schema(), indent=2))
+
+
+@schema_app.command("message")
+def schema_message(name: str = typer.Argument(..., help="schema name, e.g. qam.Scalar")) -> None:
+    """JSON Schema of a message type."""
+    from schemas.message import message_type
+
+    try:
+        cls = message_type(name)
+    except KeyError as exc:
+        raise QamError(str(exc.args[0])) from None
+    typer.echo(json.dumps(cls.model_json_schema(), indent=2))
+
+
+@app.command()
+def recover(recording: Path = typer.Argument(..., help="an .mcap whose writer was killed"),
+            output: Optional[Path] = typer.Option(None, "-o", "--output", help="default: <name>.recovered.mcap")) -> None:
+    """Rebuild a readable, indexed recording from a broken one (and its journal)."""
+    from runtime.recording import recover as do_recover, resolve_recording
+
+    rep = do_recover(resolve_recording(recording), output)
+    _console().info(f"recovered {rep.from_file + rep.from_journal} messages on {rep.channels} topics "
+                    f"({rep.from_file} from the file, {rep.from_journal} from its journal; file ended at {rep.stopped_at})"
+                    f" -> {rep.output}")
+
+
+@app.command()
+def info(recording: Path = typer.Argument(..., help="recording (.mcap or run folder)")) -> None:
+    """Topics, types, counts, rates, duration and size of a recording."""
+    from runtime.inspect import print_info
+
+    print_info(recording, _console())
+
+
+@app.command()
+def replay(recording: Path = typer.Argument(..., help="recording (.mcap or run folder)"),
+           verify: bool = typer.Option(False, "--verify", help="re-run nodes on the recorded inputs and compare outputs"),
+           nodes: Optional[str] = typer.Argument(None, help="with --verify: NODE[,NODE…] (default: every processing node)"),
+           speed: float = typer.Option(1.0, "--speed", help="playback speed (sim time)"),
+           max_speed: bool = typer.Option(False, "--max-speed", help="publish as fast as possible"),
+           topics: list[str] = typer.Option([], "--topics", help="only these topics (repeatable)"),
+           start: Optional[float] = typer.Option(None, "--start", help="start at this sim time (s)"),
+           end: Optional[float] = typer.Option(None, "--end", help="stop at this sim time (s)"),
+           listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="zenoh endpoint to listen on"),
+           connect: list[str] = typer.Option([], "--connect", help="zenoh endpoint(s) to join instead"),
+           namespace: Optional[str] = typer.Option(None, "--namespace", help="bus namespace (default: the recording's)"),
+           jobs: int = typer.Option(2, "--jobs", help="with --verify: nodes re-run in parallel")) -> None:
+    """Publish a recording back onto the bus, or prove the run is reproducible (--verify)."""
+    if verify:
+        from runtime.verify import verify_recording
+
+        names = [n for n in nodes.split(",") if n] if nodes else None
+        raise typer.Exit(verify_recording(recording, names, _console(), jobs=jobs))
+    if nodes:
+        raise QamError("node names are only taken with --verify")
+    from runtime.replay import replay_recording
+
+    replay_recording(recording, console=_console(), speed=None if max_speed else speed, topics=topics or None,
+                     start_s=start, end_s=end, listen=[] if connect else [listen], connect=connect,
+                     namespace=namespace)
+
+
+@app.command()
+def view(recording: Path = typer.Argument(..., help="recording (.mcap or run folder)"),
+         save: Optional[Path] = typer.Option(None, "--save", help="write an .rrd instead of spawning the viewer")) -> None:
+    """Show a recording in Rerun (3D scene, camera images, plots, logs)."""
+    from runtime.viewer import view_recording
+
+    view_recording(recording, save, _console())
+
+
+def main() -> None:
+    try:
+        rc = app(standalone_mode=False)
+        sys.exit(rc if isinstance(rc, int) else 0)
+    except QamError as err:
+        Console().error(str(err))
+        sys.exit(err.exit_code)
+    except typer.Exit as e:
+        sys.exit(e.exit_code)
+    except KeyboardInterrupt:
+        sys.exit(130)
+    except Exception as exc:  # click usage errors
+        import click
+
+        if isinstance(exc, click.exceptions.ClickException):
+            exc.show()
+            sys.exit(exc.exit_code)
+        if isinstance(exc, click.exceptions.Abort):
+            sys.exit(130)
+        raise
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,194 @@
+"""One node's event dispatch, shared by the live runner and ``replay --verify``.
+
+The executor owns what makes a node deterministic: decoding and validating inputs, the sim clock,
+timers, seeded randomness, output numbering, and the consumption trace. Where events come from and
+where outputs go is the :class:`Sink`'s business (zenoh when live, a recording when verifying).
+"""
+from __future__ import annotations
+
+import traceback
+import zlib
+from typing import Protocol
+
+import numpy as np
+
+from runtime.bus import Envelope, RawMessage
+from runtime.node import CallTimeout, Node
+from schemas.header import Header
+from schemas.message import Message
+from schemas.mission import Mission, NodeSpec
+
+CLOCK_INPUT = "__clock__"
+SERVICE_PREFIX = "__service__:"
+
+
+class Sink(Protocol):
+    def publish(self, topic: str, payload: bytes, envelope: Envelope) -> None: ...
+    def trace(self, event: tuple[str, str, str, int, int]) -> None: ...
+    def await_reply(self, client: str, reply_topic: str, reply_to: str, timeout_s: float) -> RawMessage | None: ...
+    def log(self, level: str, message: str) -> None: ...
+    def done(self, detail: str) -> None: ...
+
+
+def clock_topic(mission: Mission) -> str:
+    return f"{'clock' if mission.clock.provider == 'builtin' else mission.clock.provider}/clock"
+
+
+def node_rng(seed: int, name: str) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(name.encode())]))
+
+
+def describe_exception(exc: BaseException) -> str:
+    """One line: type, message and the innermost frame of project code."""
+    tb = traceback.extract_tb(exc.__traceback__)
+    where = ""
+    for frame in reversed(tb):
+        if "site-packages" not in frame.filename:
+            where = f" (at {frame.filename}:{frame.lineno} in {frame.name})"
+            break
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+class DroppedMessage(Exception):
+    pass
+
+
+class Executor:
+    def __init__(self, node_cls: type[Node], spec: NodeSpec, mission: Mission, incarnation: int, sink: Sink):
+        self.spec, self.mission, self.sink = spec, mission, sink
+        self.incarnation = incarnation
+        self.now_ns = 0
+        self.received: dict[str, int] = {}
+        self.dropped: dict[str, int] = {}
+        self.published: dict[str, int] = {}
+        self._seq: dict[str, int] = {}
+        self.is_clock_provider = mission.clock.provider == spec.name
+
+        # input topic -> (input name, model)
+        self.input_topics: dict[str, tuple[str, type[Message]]] = {}
+        for name, model in node_cls.inputs.items():
+            self.input_topics[spec.inputs[name]] = (name, model)
+        self.has_clock = bool(node_cls.timers or node_cls.uses_clock) and not self.is_clock_provider
+        if self.has_clock:
+            from schemas.std import Clock
+            self.input_topics[clock_topic(mission)] = (CLOCK_INPUT, Clock)
+        for svc, (req, _) in node_cls.services.items():
+            self.input_topics[f"{spec.name}/{svc}/request"] = (SERVICE_PREFIX + svc, req)
+        self.output_topics = {out: f"{spec.name}/{out}" for out in node_cls.outputs}
+        self._timer_due: dict[str, int | None] = {}
+        self._timer_period: dict[str, int] = {}
+
+        node = node_cls.__new__(node_cls)
+        node.name = spec.name
+        node.config = node_cls.Config.model_validate(spec.config)
+        node.rng = node_rng(mission.seed, spec.name)
+        node.incarnation = incarnation
+        node._executor = self
+        node.__init__()
+        self.node = node
+
+    # --- events -------------------------------------------------------------------------------
+    def setup(self) -> None:
+        self.node.setup()
+        # timers may be set from config in setup(): read them afterwards
+        for t, period_s in self.node.timers.items():
+            if t not in type(self.node).timers:
+                raise KeyError(f"timer {t!r} is not declared in {type(self.node).__name__}.timers")
+            self._timer_period[t] = int(round(period_s * 1e9))
+            self._timer_due[t] = None
+
+    def teardown(self) -> None:
+        self.node.teardown()
+
+    def handle(self, raw: RawMessage) -> bool:
+        """Consume one input message. Returns False when it was malformed (dropped, counted, logged)."""
+        name, model = self.input_topics[raw.topic]
+        try:
+            msg = model.codec().decode(raw.payload)
+        except Exception as exc:  # pydantic ValidationError, protobuf DecodeError, bad JSON …
+            self.dropped[name] = self.dropped.get(name, 0) + 1
+            first = str(exc).strip().splitlines()
+            detail = " | ".join(first[:3])[:300]
+            self.sink.log("warning", f"dropped malformed message on topic {raw.topic!r} (input {name!r}): {detail}")
+            return False
+        h = msg.header
+        self.received[name] = self.received.get(name, 0) + 1
+        self.sink.trace(("in", name, h.source, h.incarnation, h.seq))
+        self.now_ns = max(self.now_ns, h.stamp_ns)
+        if name == CLOCK_INPUT:
+            self._fire_timers()
+        elif name.startswith(SERVICE_PREFIX):
+            self._serve(name[len(SERVICE_PREFIX):], msg)
+        else:
+            getattr(self.node, f"on_{name}")(msg)
+        return True
+
+    def step(self, index: int) -> None:
+        self.sink.trace(("step", "", "", self.incarnation, index))
+        self.node.on_step()
+
+    def _fire_timers(self) -> None:
+        due_now = []
+        for t, due in self._timer_due.items():
+            if due is None:
+                self._timer_due[t] = due = self.now_ns + self._timer_period[t]
+            while due <= self.now_ns:
+                due_now.append((due, t))
+                due += self._timer_period[t]
+            self._timer_due[t] = due
+        for _, t in sorted(due_now, key=lambda d: d[0]):
+            getattr(self.node, f"on_{t}")()
+
+    def _serve(self, svc: str, request: Message) -> None:
+        reply = getattr(self.node, f"on_{svc}")(request)
+        h = request.header
+        reply.header = Header(stamp_ns=reply.header.stamp_ns, frame_id=reply.header.frame_id,
+                              reply_to=f"{h.source}:{h.incarnation}:{h.seq}")
+        self._emit(f"{self.spec.name}/{svc}/reply", f"{svc}/reply", reply)
+
+    # --- outputs ------------------------------------------------------------------------------
+    def publish(self, output: str, msg: Message) -> None:
+        if output not in self.output_topics:
+            raise KeyError(f"node {self.spec.name!r} has no output {output!r} (declared: {sorted(self.output_topics)})")
+        model = type(self.node).outputs[output]
+        if not isinstance(msg, model):
+            raise TypeError(f"output {output!r} takes {model.__name__}, got {type(msg).__name__}")
+        self._emit(self.output_topics[output], output, msg)
+
+    def _emit(self, topic: str, port: str, msg: Message) -> int:
+        seq = self._seq.get(topic, 0)
+        self._seq[topic] = seq + 1
+        h = msg.header
+        stamp = h.stamp_ns or self.now_ns
+        msg.header = Header(stamp_ns=stamp, seq=seq, frame_id=h.frame_id, source=self.spec.name,
+                            incarnation=self.incarnation, reply_to=h.reply_to)
+        payload = type(msg).codec().encode(msg)
+        self.sink.trace(("out", port, "", self.incarnation, seq))
+        self.sink.publish(topic, payload, Envelope(seq, stamp, self.incarnation, self.spec.name))
+        self.published[port] = self.published.get(port, 0) + 1
+        return seq
+
+    def call(self, client: str, request: Message, timeout_s: float) -> Message:
+        target = self.spec.calls.get(client)
+        if target is None:
+            raise KeyError(f"node {self.spec.name!r} has no client {client!r} wired in the mission ('calls:')")
+        req_model, reply_model = type(self.node).clients[client]
+        if not isinstance(request, req_model):
+            raise TypeError(f"client {client!r} sends {req_model.__name__}, got {type(request).__name__}")
+        seq = self._emit(f"{target}/request", f"call:{client}", request)
+        reply_to = f"{self.spec.name}:{self.incarnation}:{seq}"
+        raw = self.sink.await_reply(client, f"{target}/reply", reply_to, timeout_s)
+        if raw is None:
+            self.sink.trace(("timeout", client, "", self.incarnation, seq))
+            raise CallTimeout(f"{client} ({target}) did not reply within {timeout_s} s")
+        reply = reply_model.codec().decode(raw.payload)
+        h = reply.header
+        self.sink.trace(("reply", client, h.source, h.incarnation, h.seq))
+        self.now_ns = max(self.now_ns, h.stamp_ns)
+        return reply
+
+    def log(self, level: str, message: str) -> None:
+        self.sink.log(level, message)
+
+    def done(self, detail: str) -> None:
+        self.sink.done(detail)

@@ -1,0 +1,277 @@
+"""A node's OS process when live: ``python -m runtime.live --run-dir D --node NAME ...``.
+
+zenoh callbacks only enqueue; one thread (this one) runs every handler, so a node never needs
+locks. Sources step at their rate scaled by the mission's real-time factor, once the supervisor
+says ``start``. The consumption trace is published in batches (and always before exiting), so
+``qam replay --verify`` can feed a fresh process the same events in the same order.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from runtime.bus import Bus, Envelope, RawMessage, peer_config
+from runtime.executor import Executor, describe_exception
+from runtime.mission import load_component, parse_mission
+from schemas.header import Header
+from schemas.message import Message
+from schemas.std import Control, Heartbeat, Lifecycle, Log, Trace
+
+HEARTBEAT_PERIOD_S = 0.5
+TRACE_FLUSH_S = 0.1
+TRACE_FLUSH_EVENTS = 512
+DRAIN_QUIET_S = 0.2
+DRAIN_MAX_S = 5.0
+
+
+class LiveSink:
+    """Outputs to zenoh; runtime topics (_trace, _log, _lifecycle, _heartbeat) beside them."""
+
+    def __init__(self, bus: Bus, node: str, incarnation: int):
+        self.bus, self.node, self.incarnation = bus, node, incarnation
+        self._pubs: dict = {}
+        self._internal_seq: dict[str, int] = {}
+        self._lock = threading.Lock()  # runtime topics are also written from the heartbeat thread
+        self.trace_events: list = []
+        self.trace_index = 0
+        self.trace_since = time.monotonic()
+        self.now_ns = lambda: 0
+        self._replies: dict[str, RawMessage] = {}
+        self._reply_cv = threading.Condition()
+        self.done_detail: str | None = None
+
+    def _pub(self, topic: str):
+        pub = self._pubs.get(topic)
+        if pub is None:
+            pub = self._pubs[topic] = self.bus.publisher(topic)
+        return pub
+
+    def declare(self, topics) -> None:
+        for t in topics:
+            self._pub(t)
+
+    def publish(self, topic: str, payload: bytes, envelope: Envelope) -> None:
+        self._pub(topic).put(payload, envelope)
+
+    def internal(self, topic: str, msg: Message) -> None:
+        with self._lock:
+            seq = self._internal_seq.get(topic, 0)
+            self._internal_seq[topic] = seq + 1
+            stamp = self.now_ns()
+            msg.header = Header(stamp_ns=stamp, seq=seq, source=self.node, incarnation=self.incarnation)
+            self._pub(topic).put(type(msg).codec().encode(msg), Envelope(seq, stamp, self.incarnation, self.node))
+
+    # --- trace ------------------------------------------------------------------------------
+    def trace(self, event) -> None:
+        if not self.trace_events:
+            self.trace_since = time.monotonic()
+        self.trace_events.append(event)
+
+    def flush_trace(self, final: bool = False, force: bool = False) -> None:
+        due = (len(self.trace_events) >= TRACE_FLUSH_EVENTS
+               or (self.trace_events and time.monotonic() - self.trace_since >= TRACE_FLUSH_S))
+        if not (due or final or force):
+            return
+        if not self.trace_events and not final:
+            return
+        events, self.trace_events = self.trace_events, []
+        self.internal(f"_trace/{self.node}", Trace(node=self.node, incarnation=self.incarnation,
+                                                  first_index=self.trace_index, events=events, final=final))
+        self.trace_index += len(events)
+
+    # --- services ---------------------------------------------------------------------------
+    def on_reply(self, raw: RawMessage, codec) -> None:
+        try:
+            reply_to = codec.decode_header(raw.payload).reply_to
+        except Exception:
+            return  # a malformed reply is not ours to trace; the caller times out
+        if reply_to.startswith(f"{self.node}:{self.incarnation}:"):
+            with self._reply_cv:
+                self._replies[reply_to] = raw
+                self._reply_cv.notify_all()
+
+    def await_reply(self, client: str, reply_topic: str, reply_to: str, timeout_s: float) -> RawMessage | None:
+        self.flush_trace(force=True)  # the server's outputs depend on our request being visible
+        deadline = time.monotonic() + timeout_s
+        with self._reply_cv:
+            while reply_to not in self._replies:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._reply_cv.wait(left)
+            return self._replies.pop(reply_to)
+
+    # --- logs and lifecycle -----------------------------------------------------------------
+    def log(self, level: str, message: str) -> None:
+        self.internal(f"_log/{self.node}", Log(level=level, node=self.node, message=message))
+
+    def lifecycle(self, state: str, detail: str = "", exit_code: int | None = None) -> None:
+        self.internal(f"_lifecycle/{self.node}", Lifecycle(node=self.node, state=state, incarnation=self.incarnation,
+                                                           pid=os.getpid(), detail=detail, exit_code=exit_code))
+
+    def done(self, detail: str) -> None:
+        if self.done_detail is None:
+            self.done_detail = detail
+            self.flush_trace(force=True)
+            self.lifecycle("done", detail)
+
+
+class LiveRunner:
+    def __init__(self, run_dir: Path, node: str, namespace: str, connect: list[str], incarnation: int):
+        mission = parse_mission((run_dir / "mission.yaml").read_text(), str(run_dir / "mission.yaml"))
+        self.mission, self.spec = mission, mission.node(node)
+        self.bus = Bus.open(peer_config(self.spec.connect or connect, mission.bus.shared_memory), namespace)
+        self.sink = LiveSink(self.bus, node, incarnation)
+        self.incarnation = incarnation
+        self.queue: queue.Queue = queue.Queue(maxsize=self.spec.queue_size)
+        self.started = threading.Event()
+        self.stopping = threading.Event()
+        self.executor: Executor | None = None
+
+    # zenoh threads ------------------------------------------------------------------------
+    def _enqueue(self, raw: RawMessage) -> None:
+        while True:
+            try:
+                self.queue.put(raw, timeout=0.5)  # a full queue blocks the publisher (BLOCK)
+                return
+            except queue.Full:
+                if self.stopping.is_set():
+                    return
+
+    def _on_control(self, raw: RawMessage) -> None:
+        try:
+            ctl = Control.codec().decode(raw.payload)
+        except Exception:
+            return
+        if ctl.target not in ("*", self.spec.name):
+            return
+        if ctl.command == "start":
+            self.started.set()
+        elif ctl.command == "stop":
+            self.stopping.set()
+
+    def _heartbeat_loop(self) -> None:
+        while not self.stopping.wait(HEARTBEAT_PERIOD_S):
+            ex = self.executor
+            if ex is None:
+                continue
+            try:
+                self.sink.internal(f"_heartbeat/{self.spec.name}", Heartbeat(
+                    node=self.spec.name, incarnation=self.incarnation, pid=os.getpid(),
+                    received=dict(ex.received), dropped=dict(ex.dropped), published=dict(ex.published),
+                    queue_depth=self.queue.qsize(), sim_time_ns=ex.now_ns))
+            except Exception:
+                return  # session closing
+
+    # main thread ---------------------------------------------------------------------------
+    def run(self) -> int:
+        signal.signal(signal.SIGTERM, lambda *_: self.stopping.set())
+        signal.signal(signal.SIGINT, lambda *_: self.stopping.set())
+        # The supervisor and the recorder subscribe before any node starts: wait until this
+        # session has learnt of them, so not even the first lifecycle message is lost.
+        self.sink._pub(f"_lifecycle/{self.spec.name}").wait_matched(5.0)
+        self.sink.lifecycle("starting")
+        try:
+            cls = load_component(self.spec.component)
+            ex = Executor(cls, self.spec, self.mission, self.incarnation, self.sink)
+            self.sink.now_ns = lambda: ex.now_ns
+            ex.setup()
+        except Exception as exc:
+            return self._fail(f"setup failed: {describe_exception(exc)}")
+        self.executor = ex
+        self.sink.declare(ex.output_topics.values())
+        for topic in ex.input_topics:
+            self.bus.subscribe(topic, self._enqueue)
+        for client, target in self.spec.calls.items():
+            _, reply_model = cls.clients[client]
+            codec = reply_model.codec()
+            self.bus.subscribe(f"{target}/reply", lambda raw, c=codec: self.sink.on_reply(raw, c))
+        self.bus.subscribe("_control", self._on_control)
+        threading.Thread(target=self._heartbeat_loop, daemon=True).start()
+        self.sink.lifecycle("ready")
+        try:
+            self._loop(ex)
+            self._drain(ex)
+            ex.teardown()
+        except Exception as exc:
+            return self._fail(describe_exception(exc))
+        self.sink.flush_trace(final=True)
+        self.sink.lifecycle("stopped", exit_code=0)
+        return 0
+
+    def _loop(self, ex: Executor) -> None:
+        rate = ex.node.step_rate()
+        rtf = self.mission.clock.real_time_factor
+        period = (1.0 / (rate * rtf)) if (rate and rtf) else 0.0
+        step_index, next_step = 0, None
+        while not self.stopping.is_set():
+            timeout = 0.05
+            if rate and self.started.is_set():
+                now = time.monotonic()
+                if next_step is None:
+                    next_step = now
+                timeout = max(0.0, next_step - now)
+            try:
+                raw = self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()
+                ex.handle(raw)
+            except queue.Empty:
+                pass
+            if rate and self.started.is_set() and next_step is not None and time.monotonic() >= next_step:
+                ex.step(step_index)
+                step_index += 1
+                next_step += period
+                if period and time.monotonic() - next_step > 1.0:
+                    next_step = time.monotonic()  # fell far behind: don't burst to catch up
+            self.sink.flush_trace()
+
+    def _drain(self, ex: Executor) -> None:
+        """Stopping: handle what is already queued (upstream nodes were stopped first)."""
+        deadline = time.monotonic() + DRAIN_MAX_S
+        while time.monotonic() < deadline:
+            try:
+                ex.handle(self.queue.get(timeout=DRAIN_QUIET_S))
+            except queue.Empty:
+                return
+
+    def _fail(self, detail: str) -> int:
+        print(f"node {self.spec.name!r} failed: {detail}", file=sys.stderr, flush=True)
+        try:
+            self.sink.flush_trace(final=False, force=True)
+            self.sink.log("error", detail)
+            self.sink.lifecycle("failed", detail, exit_code=1)
+        except Exception:
+            pass
+        return 1
+
+    def close(self) -> None:
+        self.stopping.set()
+        try:
+            time.sleep(0.05)  # let the last runtime messages leave before the session closes
+            self.bus.close()
+        except Exception:
+            pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m runtime.live")
+    p.add_argument("--run-dir", type=Path, required=True)
+    p.add_argument("--node", required=True)
+    p.add_argument("--namespace", required=True)
+    p.add_argument("--connect", action="append", default=[])
+    p.add_argument("--incarnation", type=int, default=0)
+    a = p.parse_args(argv)
+    runner = LiveRunner(a.run_dir, a.node, a.namespace, a.connect, a.incarnation)
+    try:
+        return runner.run()
+    finally:
+        runner.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

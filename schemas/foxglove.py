@@ -1,0 +1,154 @@
+"""Foxglove well-known protobuf schemas, extended with the qam header.
+
+Foxglove recognises images, point clouds and transforms by schema name (``foxglove.RawImage`` …)
+and reads their fields by name, so we ship each schema unchanged plus one extra field,
+``qam_header`` (number 100, type ``qam.Header``): the payload stays self-describing (seq, source,
+incarnation) and every Foxglove or protobuf reader still decodes it, skipping what it does not know.
+The descriptors live in a private pool so the stock ``foxglove_schemas_protobuf`` classes are
+untouched.
+"""
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf import timestamp_pb2  # noqa: F401  (registers timestamp.proto)
+
+from schemas.header import Header
+
+if TYPE_CHECKING:
+    from schemas.message import Message
+
+HEADER_FIELD = "qam_header"
+HEADER_FIELD_NUMBER = 100
+_HEADER_FILE = "qam/Header.proto"
+
+_pool = descriptor_pool.DescriptorPool()
+_files: dict[str, descriptor_pb2.FileDescriptorProto] = {}
+_extended: set[str] = set()
+
+
+def _header_file() -> descriptor_pb2.FileDescriptorProto:
+    f = descriptor_pb2.FileDescriptorProto(name=_HEADER_FILE, package="qam", syntax="proto3")
+    m = f.message_type.add(name="Header")
+    T = descriptor_pb2.FieldDescriptorProto
+    for number, (name, kind) in enumerate(
+        [("stamp_ns", T.TYPE_UINT64), ("seq", T.TYPE_UINT64), ("frame_id", T.TYPE_STRING),
+         ("source", T.TYPE_STRING), ("incarnation", T.TYPE_UINT32), ("reply_to", T.TYPE_STRING)], start=1):
+        m.field.add(name=name, number=number, type=kind, label=T.LABEL_OPTIONAL)
+    return f
+
+
+def _add_file(proto: descriptor_pb2.FileDescriptorProto) -> None:
+    if proto.name not in _files:
+        _pool.Add(proto)
+        _files[proto.name] = proto
+
+
+def _load_stock(file_name: str) -> None:
+    """Add a stock file (and its dependencies) from the foxglove/google generated modules."""
+    if file_name in _files:
+        return
+    if file_name.startswith("google/protobuf/"):
+        mod = importlib.import_module("google.protobuf." + file_name.rsplit("/", 1)[1][:-6] + "_pb2")
+    else:
+        mod = importlib.import_module("foxglove_schemas_protobuf." + file_name.rsplit("/", 1)[1][:-6] + "_pb2")
+    proto = descriptor_pb2.FileDescriptorProto()
+    mod.DESCRIPTOR.CopyToProto(proto)
+    for dep in proto.dependency:
+        _load_stock(dep)
+    _add_file(proto)
+
+
+def _load_extended(type_name: str) -> None:
+    """Add ``foxglove/<Name>.proto`` with the qam header field on its top-level message."""
+    short = type_name.split(".", 1)[1]
+    if type_name in _extended:
+        return
+    mod = importlib.import_module(f"foxglove_schemas_protobuf.{short}_pb2")
+    proto = descriptor_pb2.FileDescriptorProto()
+    mod.DESCRIPTOR.CopyToProto(proto)
+    for dep in proto.dependency:
+        _load_stock(dep)
+    _add_file(_header_file())
+    proto.dependency.append(_HEADER_FILE)
+    T = descriptor_pb2.FieldDescriptorProto
+    for m in proto.message_type:
+        if m.name == short:
+            m.field.add(name=HEADER_FIELD, number=HEADER_FIELD_NUMBER, type=T.TYPE_MESSAGE,
+                        type_name=".qam.Header", label=T.LABEL_OPTIONAL)
+    _add_file(proto)
+    _extended.add(type_name)
+
+
+def _file_set(root: str) -> bytes:
+    """Serialized FileDescriptorSet of ``root`` and its dependencies, dependencies first."""
+    out = descriptor_pb2.FileDescriptorSet()
+    seen: set[str] = set()
+
+    def visit(name: str) -> None:
+        if name in seen:
+            return
+        seen.add(name)
+        for dep in _files[name].dependency:
+            visit(dep)
+        out.file.append(_files[name])
+
+    visit(root)
+    return out.SerializeToString()
+
+
+class ProtoCodec:
+    """Codec for a pydantic model mirrored onto a Foxglove protobuf message.
+
+    The model class provides ``to_proto(self, pb)`` and ``from_proto(cls, pb, header)``.
+    """
+
+    message_encoding = "protobuf"
+    schema_encoding = "protobuf"
+
+    def __init__(self, cls: type["Message"], type_name: str):
+        _load_extended(type_name)
+        self.cls = cls
+        self.type_name = type_name
+        self.pb_class = message_factory.GetMessageClass(_pool.FindMessageTypeByName(type_name))
+        self._file = f"foxglove/{type_name.split('.', 1)[1]}.proto"
+        self._schema = _file_set(self._file)
+
+    def schema_name(self) -> str:
+        return self.type_name
+
+    def schema_data(self) -> bytes:
+        return self._schema
+
+    def encode(self, msg: "Message") -> bytes:
+        pb = self.pb_class()
+        h = msg.header
+        qh = getattr(pb, HEADER_FIELD)
+        qh.stamp_ns, qh.seq, qh.frame_id, qh.source, qh.incarnation, qh.reply_to = (
+            h.stamp_ns, h.seq, h.frame_id, h.source, h.incarnation, h.reply_to)
+        msg.to_proto(pb)
+        return pb.SerializeToString(deterministic=True)
+
+    def _parse(self, data: bytes):
+        pb = self.pb_class()
+        pb.ParseFromString(data)
+        return pb
+
+    @staticmethod
+    def _header(pb) -> Header:
+        qh = getattr(pb, HEADER_FIELD)
+        return Header(stamp_ns=qh.stamp_ns, seq=qh.seq, frame_id=qh.frame_id, source=qh.source,
+                      incarnation=qh.incarnation, reply_to=qh.reply_to)
+
+    def decode(self, data: bytes) -> "Message":
+        pb = self._parse(data)
+        return self.cls.from_proto(pb, self._header(pb))
+
+    def decode_header(self, data: bytes) -> Header:
+        return self._header(self._parse(data))
+
+
+def set_timestamp(ts, stamp_ns: int) -> None:
+    ts.seconds, ts.nanos = divmod(int(stamp_ns), 1_000_000_000)

@@ -1,0 +1,125 @@
+"""The mission file: which nodes run, how they are wired, and how the run is clocked and recorded.
+
+``qam schema mission`` prints the JSON Schema of :class:`Mission`.
+"""
+from __future__ import annotations
+
+import ipaddress
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
+COMPONENT_PATTERN = r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$"
+RESERVED_NODE_NAMES = {"runtime", "recorder", "clock_builtin"}
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class RestartPolicy(_Strict):
+    policy: Literal["never", "on-failure"] = Field("never", description="restart a node that exits with an error?")
+    max_restarts: int = Field(3, ge=0, description="restarts allowed before the mission aborts")
+    backoff_s: float = Field(0.5, ge=0, description="wait before the first restart; doubles each time")
+
+
+class NodeSpec(_Strict):
+    name: str = Field(pattern=NAME_PATTERN, description="unique node name; its outputs are <name>/<output>")
+    component: str = Field(pattern=COMPONENT_PATTERN, description="python path 'package.module:Class'")
+    config: dict[str, Any] = Field(default_factory=dict, description="validated by the component's Config")
+    inputs: dict[str, str] = Field(default_factory=dict, description="input name -> '<node>/<output>'")
+    calls: dict[str, str] = Field(default_factory=dict, description="client name -> '<node>/<service>'")
+    restart: RestartPolicy = Field(default_factory=RestartPolicy)
+    host: str = Field("local", description="which launcher starts it (qam run --host NAME)")
+    connect: list[str] = Field(default_factory=list, description="zenoh endpoints this node connects to instead of the launcher's")
+    queue_size: int = Field(256, ge=1, description="input events buffered before publishers are blocked")
+
+    @field_validator("inputs", "calls")
+    @classmethod
+    def _refs(cls, v: dict[str, str]) -> dict[str, str]:
+        for key, ref in v.items():
+            parts = ref.split("/")
+            if len(parts) != 2 or not all(parts):
+                raise ValueError(f"{key}: {ref!r} is not '<node>/<output>'")
+        return v
+
+
+def _is_loopback(endpoint: str) -> bool:
+    # endpoints look like tcp/127.0.0.1:7447, udp/[::1]:7447, tcp/localhost:7447
+    try:
+        _, addr = endpoint.split("/", 1)
+        host = addr.rsplit(":", 1)[0].strip("[]")
+    except ValueError:
+        return False
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+class BusConfig(_Strict):
+    listen: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:0"],
+                              description="where the launcher's router listens; port 0 = a free port")
+    connect: list[str] = Field(default_factory=list, description="other launchers/routers to join (multi-host)")
+    allow_remote: bool = Field(False, description="permit listening on non-loopback addresses")
+    shared_memory: bool = Field(True, description="zenoh shared memory for large payloads on one host")
+
+    @model_validator(mode="after")
+    def _loopback_only(self) -> "BusConfig":
+        for ep in self.listen:
+            if not self.allow_remote and not _is_loopback(ep):
+                raise ValueError(f"listen endpoint {ep!r} is not on loopback; set bus.allow_remote: true to expose the bus")
+        return self
+
+
+class ClockConfig(_Strict):
+    provider: str = Field("builtin", description="'builtin' or the name of a node whose output 'clock' is the sim clock")
+    rate_hz: float = Field(100.0, gt=0, le=10000, description="builtin clock tick rate (sim time)")
+    real_time_factor: float | None = Field(1.0, gt=0, description="sim seconds per wall second; null = as fast as possible")
+
+
+class RecorderConfig(_Strict):
+    enabled: bool = True
+    chunk_seconds: float = Field(1.0, gt=0, le=60, description="a chunk is closed at least this often")
+    compression: Literal["none", "lz4", "zstd"] = "lz4"
+    exclude: list[str] = Field(default_factory=list, description="topic prefixes not to record")
+
+
+class Mission(_Strict):
+    name: str = Field(pattern=NAME_PATTERN)
+    description: str = ""
+    seed: int = Field(0, ge=0, description="the only source of randomness in the run")
+    duration_s: float | None = Field(None, gt=0, description="sim-time length; null = until stop_when or Ctrl-C")
+    stop_when: list[str] = Field(default_factory=list, description="nodes whose 'done' ends the mission")
+    heartbeat_timeout_s: float = Field(5.0, gt=0, description="a node silent this long (wall time) is killed")
+    ready_timeout_s: float = Field(60.0, gt=0, description="how long nodes may take to become ready")
+    bus: BusConfig = Field(default_factory=BusConfig)
+    clock: ClockConfig = Field(default_factory=ClockConfig)
+    recorder: RecorderConfig = Field(default_factory=RecorderConfig)
+    scene: dict[str, Any] | None = Field(None, description="simulated world; read by the sim component")
+    nodes: list[NodeSpec] = Field(min_length=1)
+
+    @model_validator(mode="after")
+    def _names(self) -> "Mission":
+        seen: set[str] = set()
+        for i, n in enumerate(self.nodes):
+            if n.name in seen:
+                raise ValueError(f"nodes[{i}].name: duplicate node name {n.name!r}")
+            if n.name in RESERVED_NODE_NAMES:
+                raise ValueError(f"nodes[{i}].name: {n.name!r} is reserved")
+            seen.add(n.name)
+        for s in self.stop_when:
+            if s not in seen:
+                raise ValueError(f"stop_when: no node named {s!r}")
+        if self.clock.provider not in ("builtin", *seen):
+            raise ValueError(f"clock.provider: no node named {self.clock.provider!r}")
+        return self
+
+    def node(self, name: str) -> NodeSpec:
+        for n in self.nodes:
+            if n.name == name:
+                return n
+        raise KeyError(name)

@@ -1,0 +1,92 @@
+"""Runtime and general-purpose messages (all JSON + JSON Schema)."""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field
+
+from schemas.message import Message
+
+LifecycleState = Literal[
+    "starting", "ready", "running", "done", "stopping", "stopped", "failed", "restarting", "aborted",
+]
+
+
+class Clock(Message):
+    """The sim clock: ``header.stamp_ns`` is the current sim time."""
+
+    schema_name = "qam.Clock"
+    real_time_factor: float | None = Field(None, description="sim seconds per wall second; None = as fast as possible")
+
+
+class Log(Message):
+    schema_name = "qam.Log"
+    level: Literal["debug", "info", "warning", "error"] = "info"
+    node: str
+    message: str
+
+
+class Lifecycle(Message):
+    """A node (or the runtime itself, ``node='runtime'``) changing state."""
+
+    schema_name = "qam.Lifecycle"
+    node: str
+    state: LifecycleState
+    incarnation: int = 0
+    pid: int | None = None
+    exit_code: int | None = None
+    detail: str = ""
+
+
+class Heartbeat(Message):
+    """Sent by every node on wall time (liveness only; never part of the data flow)."""
+
+    schema_name = "qam.Heartbeat"
+    node: str
+    incarnation: int = 0
+    pid: int
+    received: dict[str, int] = Field(default_factory=dict)
+    dropped: dict[str, int] = Field(default_factory=dict)
+    published: dict[str, int] = Field(default_factory=dict)
+    queue_depth: int = 0
+    sim_time_ns: int = 0
+
+
+class Control(Message):
+    """Supervisor to nodes: ``start`` releases sources once every node is ready; ``stop`` ends."""
+
+    schema_name = "qam.Control"
+    command: Literal["start", "stop"]
+    target: str = Field("*", description="node name or '*'")
+
+
+TraceKind = Literal["in", "step", "reply", "timeout", "out"]
+
+
+
+
+class Trace(Message):
+    """The order in which a node consumed its events, and the outputs each produced.
+
+    ``events`` are ``[kind, name, source, incarnation, seq]``: ``in``/``reply`` name the input (or
+    client) and the consumed message's identity; ``step`` is a free-running source step (seq = step
+    index); ``timeout`` a call that got no reply; ``out`` an output the node published (name, seq).
+    Replaying the ``in``/``step``/``reply``/``timeout`` events in this order re-creates the run.
+    """
+
+    schema_name = "qam.Trace"
+    node: str
+    incarnation: int = 0
+    first_index: int = Field(0, description="index of events[0] in the node's whole trace")
+    events: list[tuple[TraceKind, str, str, int, int]] = Field(default_factory=list)
+    final: bool = Field(False, description="the node stopped cleanly after this batch")
+
+
+class Scalar(Message):
+    schema_name = "qam.Scalar"
+    value: float
+
+
+class Text(Message):
+    schema_name = "qam.Text"
+    text: str
