@@ -1,0 +1,272 @@
+"""``qam replay REC --verify [NODE,…]``: prove that re-running nodes on recorded inputs reproduces them.
+
+Each node is re-run in a fresh process (``PYTHONHASHSEED=0``, seeded rng, sim clock only) by the
+same :class:`~runtime.executor.Executor` as live. Its recorded trace says which input (by topic,
+source, incarnation and seq), step, reply or timeout came next; the verifier feeds exactly that.
+Every event the re-run traces must equal the recorded one, and every output it publishes must be
+byte-identical to the recorded message with the same identity.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from runtime.bus import Envelope, RawMessage
+from runtime.console import Console
+from runtime.errors import QamError, RecordingError
+from runtime.executor import Executor, describe_exception
+from runtime.mission import load_component, parse_mission, topic_types
+from runtime.recording import Recording, resolve_recording
+from schemas.std import Trace
+
+
+class Diverged(Exception):
+    pass
+
+
+def load_mission_of(rec: Recording):
+    text = rec.attachment("mission.yaml")
+    if text is None:
+        raise RecordingError(f"{rec.path}: holds no mission.yaml attachment (not recorded by qam run?)")
+    return parse_mission(text.decode(), f"{rec.path}!mission.yaml")
+
+
+def load_traces(rec: Recording, node: str) -> dict[int, list[tuple]]:
+    """Trace events per incarnation, in order; raises if a batch is missing in the middle."""
+    batches: dict[int, list[Trace]] = {}
+    for m in rec.messages(topics=[f"_trace/{node}"]):
+        t = Trace.codec().decode(m.data)
+        batches.setdefault(t.incarnation, []).append(t)
+    out = {}
+    for inc, bs in sorted(batches.items()):
+        bs.sort(key=lambda t: t.first_index)
+        events, expect = [], 0
+        for t in bs:
+            if t.first_index != expect:
+                raise RecordingError(f"trace of {node!r} (incarnation {inc}) has a gap at event {expect}")
+            events.extend(tuple(e) for e in t.events)
+            expect += len(t.events)
+        out[inc] = events
+    return out
+
+
+class LazyStore:
+    """Recorded messages by identity, read in log order only as far as needed."""
+
+    def __init__(self, rec: Recording, codecs: dict[str, object]):
+        self.codecs = codecs
+        self.it = rec.messages(topics=list(codecs))
+        self.buf: dict[tuple, bytes] = {}
+
+    def take(self, topic: str, key: tuple) -> bytes | None:
+        k = (topic, key)
+        while k not in self.buf:
+            m = next(self.it, None)
+            if m is None:
+                return None
+            h = self.codecs[m.topic].decode_header(m.data)
+            self.buf[(m.topic, (h.source, h.incarnation, h.seq))] = m.data
+        return self.buf.pop(k)
+
+
+def _first_difference(a: bytes, b: bytes) -> str:
+    try:
+        ja, jb = json.loads(a), json.loads(b)
+    except ValueError:
+        n = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), min(len(a), len(b)))
+        return f"bytes differ from offset {n} (recorded {len(a)} B, re-run {len(b)} B)"
+
+    def walk(x, y, path):
+        if type(x) is not type(y):
+            return f"{path or '.'}: recorded {x!r} vs re-run {y!r}"
+        if isinstance(x, dict):
+            for k in list(x) + [k for k in y if k not in x]:
+                if x.get(k, "<absent>") != y.get(k, "<absent>"):
+                    return walk(x.get(k), y.get(k), f"{path}.{k}")
+        elif isinstance(x, list) and len(x) == len(y):
+            for i, (p, q) in enumerate(zip(x, y)):
+                if p != q:
+                    return walk(p, q, f"{path}[{i}]")
+        return f"{path or '.'}: recorded {str(x)[:80]} vs re-run {str(y)[:80]}"
+
+    return walk(ja, jb, "")
+
+
+@dataclass
+class NodeResult:
+    node: str
+    total: int = 0
+    identical: int = 0
+    first_difference: str | None = None
+    error: str | None = None
+    incarnations: int = 0
+    events: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return self.error is None and self.identical == self.total
+
+
+class VerifySink:
+    def __init__(self, node: str, incarnation: int, events: list[tuple], store: LazyStore, result: NodeResult):
+        self.node, self.incarnation, self.events, self.store, self.result = node, incarnation, events, store, result
+        self.pos = 0
+
+    def _expect(self, ev: tuple) -> None:
+        rec = self.events[self.pos] if self.pos < len(self.events) else None
+        if rec is None or tuple(rec) != tuple(ev):
+            raise Diverged(f"event {self.pos}: re-run did {list(ev)}, recording has {list(rec) if rec else 'nothing more'}")
+        self.pos += 1
+
+    def trace(self, event) -> None:
+        self._expect(tuple(event))
+
+    def publish(self, topic: str, payload: bytes, envelope: Envelope) -> None:
+        self.result.total += 1
+        recorded = self.store.take(topic, (self.node, envelope.incarnation, envelope.seq))
+        where = f"{topic} seq {envelope.seq} (incarnation {envelope.incarnation})"
+        if recorded is None:
+            self._differ(f"{where}: not in the recording")
+        elif recorded != payload:
+            self._differ(f"{where}: {_first_difference(recorded, payload)}")
+        else:
+            self.result.identical += 1
+
+    def _differ(self, text: str) -> None:
+        if self.result.first_difference is None:
+            self.result.first_difference = text
+
+    def await_reply(self, client: str, reply_topic: str, reply_to: str, timeout_s: float) -> RawMessage | None:
+        ev = self.events[self.pos] if self.pos < len(self.events) else None
+        if ev and ev[0] == "timeout" and ev[1] == client:
+            return None
+        if not ev or ev[0] != "reply" or ev[1] != client:
+            raise Diverged(f"event {self.pos}: re-run awaits a reply on {client!r}, recording has {list(ev) if ev else 'nothing more'}")
+        data = self.store.take(reply_topic, (ev[2], ev[3], ev[4]))
+        if data is None:
+            raise Diverged(f"reply {list(ev)} is not in the recording")
+        return RawMessage(reply_topic, None, data)
+
+    def log(self, level: str, message: str) -> None:
+        pass
+
+    def done(self, detail: str) -> None:
+        pass
+
+
+def verify_node(path: Path, node: str) -> NodeResult:
+    result = NodeResult(node)
+    with Recording(path) as rec:
+        mission = load_mission_of(rec)
+        spec = mission.node(node)
+        cls = load_component(spec.component)
+        types = topic_types(mission)
+        traces = load_traces(rec, node)
+        result.incarnations = len(traces)
+        for inc, events in traces.items():
+            # an executor only to learn the node's topics; the real one is built per incarnation
+            probe = Executor(cls, spec, mission, inc, None)
+            name_to_topic = {name: topic for topic, (name, _) in probe.input_topics.items()}
+            relevant = set(probe.input_topics) | set(probe.output_topics.values())
+            relevant |= {f"{spec.name}/{svc}/reply" for svc in cls.services}
+            for client, target in spec.calls.items():
+                relevant |= {f"{target}/request", f"{target}/reply"}
+            codecs = {t: types[t].codec() for t in relevant if t in types and t in rec.topics}
+            sink = VerifySink(node, inc, events, LazyStore(rec, codecs), result)
+            ex = Executor(cls, spec, mission, inc, sink)
+            try:
+                ex.setup()
+                while sink.pos < len(events):
+                    kind, name, src, src_inc, seq = events[sink.pos]
+                    if kind == "in":
+                        topic = name_to_topic[name]
+                        data = sink.store.take(topic, (src, src_inc, seq))
+                        if data is None:
+                            raise Diverged(f"input {name} {src}#{src_inc}:{seq} on {topic} is not in the recording")
+                        if not ex.handle(RawMessage(topic, None, data)):
+                            raise Diverged(f"recorded input {topic} {src}:{seq} no longer validates")
+                    elif kind == "step":
+                        ex.step(seq)
+                    else:
+                        raise Diverged(f"event {sink.pos}: recording has {list(events[sink.pos])}, re-run produced nothing")
+                result.events += len(events)
+            except Diverged as d:
+                result.error = f"diverged: {d}"
+                return result
+            except Exception as exc:
+                result.error = f"re-run raised {describe_exception(exc)}"
+                return result
+    return result
+
+
+def verify_recording(path: str | Path, nodes: list[str] | None, console: Console, jobs: int = 2) -> int:
+    from runtime.supervisor import child_env
+
+    path = resolve_recording(path)
+    with Recording(path) as rec:
+        mission = load_mission_of(rec)
+        traced = [n.name for n in mission.nodes if f"_trace/{n.name}" in rec.topics]
+    names = [n.name for n in mission.nodes]
+    if nodes:
+        for n in nodes:
+            if n not in names:
+                raise QamError(f"no node {n!r} in {path} (nodes: {', '.join(names)})")
+            if n not in traced:
+                raise QamError(f"node {n!r} left no trace in {path}: nothing to verify")
+        targets = nodes
+    else:
+        targets = traced
+    if not targets:
+        raise QamError(f"{path}: no node traces to verify")
+
+    def run(node: str) -> NodeResult:
+        proc = subprocess.run([sys.executable, "-m", "runtime.verify", "--worker", str(path), node],
+                              capture_output=True, text=True, env=child_env())
+        for line in reversed(proc.stdout.strip().splitlines()):
+            try:
+                return NodeResult(**json.loads(line))
+            except (ValueError, TypeError):
+                continue
+        err = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        return NodeResult(node, error=f"verifier process failed (code {proc.returncode}): {err}")
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        results = list(pool.map(run, targets))
+    total = sum(r.total for r in results)
+    identical = sum(r.identical for r in results)
+    for r in results:
+        mark = "✓" if r.ok else "✗"
+        line = f"{mark} {r.node}: {r.identical}/{r.total} identical ({r.events} events, {r.incarnations} incarnation(s))"
+        (console.info if r.ok else console.warn)(line)
+        if r.first_difference:
+            console.warn(f"    first difference: {r.first_difference}")
+        if r.error:
+            console.warn(f"    {r.error}")
+    print(f"{identical}/{total} messages identical")
+    bad = [r for r in results if not r.ok]
+    if bad:
+        first = next((r for r in bad if r.first_difference), bad[0])
+        console.error(f"not reproducible: {first.node}: {first.first_difference or first.error}")
+        return 1
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m runtime.verify")
+    p.add_argument("--worker", nargs=2, metavar=("RECORDING", "NODE"), required=True)
+    a = p.parse_args(argv)
+    try:
+        result = verify_node(Path(a.worker[0]), a.worker[1])
+    except QamError as err:
+        result = NodeResult(a.worker[1], error=str(err))
+    print(json.dumps(result.__dict__))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
