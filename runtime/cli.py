@@ -36,6 +36,7 @@ def run(mission: Optional[Path] = typer.Argument(None, help="mission file (defau
         host: str = typer.Option("local", "--host", help="start only the nodes placed on this host"),
         join: list[str] = typer.Option([], "--join", help="join a run on another launcher (zenoh endpoint)"),
         namespace: Optional[str] = typer.Option(None, "--namespace", help="bus namespace (default: run folder name)"),
+        only: Optional[str] = typer.Option(None, "--nodes", help="start only NODE[,NODE…]; the others' topics come from elsewhere (e.g. qam replay)"),
         rerun: Optional[str] = typer.Option(None, "--rerun", help="log live to Rerun: 'spawn' a viewer or 'save' an .rrd")) -> None:
     """Run a mission: start every node, supervise, record everything."""
     from runtime.mission import load_mission
@@ -53,7 +54,11 @@ def run(mission: Optional[Path] = typer.Argument(None, help="mission file (defau
     ns = namespace or namespace_for(run_dir)
     from runtime.mission import DEFAULT_MISSION
     source = (mission or DEFAULT_MISSION).read_text()
-    sup = Supervisor(m, run_dir, ns, host=host, join=join, console=_console(), rerun=rerun)
+    names = [n for n in only.split(",") if n] if only else None
+    unknown = [n for n in names or [] if n not in {x.name for x in m.nodes}]
+    if unknown:
+        raise QamError(f"--nodes: no node named {', '.join(unknown)} in {mission or DEFAULT_MISSION}")
+    sup = Supervisor(m, run_dir, ns, host=host, join=join, console=_console(), rerun=rerun, only=names)
     m = m.model_copy(update={"bus": m.bus.model_copy(update={"listen": sup.listen or m.bus.listen})})
     sup.mission = m
     save_mission(run_dir, m, source)

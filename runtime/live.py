@@ -200,6 +200,7 @@ class LiveRunner:
             self._drain(ex)
             ex.teardown()
         except Exception as exc:
+            self.sink.trace(("fail", type(exc).__name__, "", self.incarnation, 0))
             return self._fail(describe_exception(exc))
         self.sink.flush_trace(final=True)
         self.sink.lifecycle("stopped", exit_code=0)

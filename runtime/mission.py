@@ -95,6 +95,25 @@ def _pydantic_problems(err: ValidationError, lines: _Lines, path: str, prefix: t
     return out
 
 
+def _raw_config_problems(data: dict, lines: _Lines, path: str) -> list[str]:
+    """Component config errors, found even when the mission as a whole did not validate."""
+    out: list[str] = []
+    nodes = data.get("nodes")
+    if not isinstance(nodes, list):
+        return out
+    for i, n in enumerate(nodes):
+        if not (isinstance(n, dict) and isinstance(n.get("component"), str) and isinstance(n.get("config", {}), dict)):
+            continue
+        try:
+            cls = load_component(n["component"])
+            cls.Config.model_validate(n.get("config", {}))
+        except ValidationError as err:
+            out.extend(_pydantic_problems(err, lines, path, ("nodes", i, "config")))
+        except ImportError:
+            pass
+    return out
+
+
 def parse_mission(text: str, path: str = "<mission>") -> Mission:
     try:
         data = yaml.safe_load(text)
@@ -109,7 +128,7 @@ def parse_mission(text: str, path: str = "<mission>") -> Mission:
     try:
         mission = Mission.model_validate(data)
     except ValidationError as err:
-        raise MissionError(path, _pydantic_problems(err, lines, path)) from None
+        raise MissionError(path, _pydantic_problems(err, lines, path) + _raw_config_problems(data, lines, path)) from None
     problems = check_graph(mission, lines, path)
     if problems:
         raise MissionError(path, problems)

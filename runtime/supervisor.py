@@ -71,7 +71,8 @@ class Child:
 
 class Supervisor:
     def __init__(self, mission: Mission, run_dir: Path, namespace: str, *, host: str = "local",
-                 join: list[str] | None = None, console: Console | None = None, rerun: str | None = None):
+                 join: list[str] | None = None, console: Console | None = None, rerun: str | None = None,
+                 only: list[str] | None = None):
         self.mission, self.run_dir, self.namespace = mission, run_dir, namespace
         self.host = host
         self.primary = not join
@@ -79,7 +80,8 @@ class Supervisor:
         self.console = console or Console()
         self.rerun = rerun
         self.children: dict[str, Child] = {}
-        self.remote = [n.name for n in mission.nodes if n.host != host]
+        self.only = set(only) if only else None
+        self.remote = [n.name for n in mission.nodes if n.host != host and self._launched_anywhere(n.name)]
         self.heard: dict[str, float] = {}
         self.remote_ready: set[str] = set()
         self.done: dict[str, str] = {}
@@ -92,6 +94,12 @@ class Supervisor:
         self.lock = threading.Lock()
         self.listen = resolve_endpoints(mission.bus.listen) if self.primary else []
         self.node_connect = (self.listen[:1] or self.join) + list(mission.bus.connect)
+
+    def _launched_anywhere(self, name: str) -> bool:
+        return self.only is None or name in self.only
+
+    def _launch_here(self, spec: NodeSpec) -> bool:
+        return spec.host == self.host and self._launched_anywhere(spec.name)
 
     # --- bus -------------------------------------------------------------------------------
     def _open_bus(self) -> None:
@@ -359,13 +367,13 @@ class Supervisor:
             if self.primary and self.rerun:
                 self._start_viewer()
             for spec in self.mission.nodes:
-                if spec.host == self.host:
+                if self._launch_here(spec):
                     self.children[spec.name] = Child(spec.name, spec)
                     self._start(self.children[spec.name])
             self.console.info(f"run {self.namespace}: {len(self.children) - ('recorder' in self.children)} node(s)"
                               f" on host {self.host!r}; bus {', '.join(self.listen or self.join)}")
-            waiting = [n.name for n in self.mission.nodes] if self.primary else list(
-                n for n in self.children if n != "recorder")
+            waiting = [n.name for n in self.mission.nodes if self._launched_anywhere(n.name)] if self.primary else [
+                n for n in self.children if n != "recorder"]
             self._wait_ready(waiting, self.mission.ready_timeout_s)
             if self.primary:
                 time.sleep(0.2)  # let subscriptions propagate to every peer before sources start

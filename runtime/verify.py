@@ -69,7 +69,10 @@ class LazyStore:
             m = next(self.it, None)
             if m is None:
                 return None
-            h = self.codecs[m.topic].decode_header(m.data)
+            try:
+                h = self.codecs[m.topic].decode_header(m.data)
+            except Exception:
+                continue  # a malformed sample someone put on the bus: no node consumed it
             self.buf[(m.topic, (h.source, h.incarnation, h.seq))] = m.data
         return self.buf.pop(k)
 
@@ -199,6 +202,10 @@ def verify_node(path: Path, node: str) -> NodeResult:
                 result.error = f"diverged: {d}"
                 return result
             except Exception as exc:
+                nxt = events[sink.pos] if sink.pos < len(events) else None
+                if nxt is not None and nxt[0] == "fail" and nxt[1] == type(exc).__name__:
+                    result.events += len(events)  # the recorded run failed right here, the same way
+                    continue
                 result.error = f"re-run raised {describe_exception(exc)}"
                 return result
     return result

@@ -60,7 +60,7 @@ class Control(Message):
     target: str = Field("*", description="node name or '*'")
 
 
-TraceKind = Literal["in", "step", "reply", "timeout", "out"]
+TraceKind = Literal["in", "step", "reply", "timeout", "out", "fail"]
 
 
 
@@ -70,7 +70,8 @@ class Trace(Message):
 
     ``events`` are ``[kind, name, source, incarnation, seq]``: ``in``/``reply`` name the input (or
     client) and the consumed message's identity; ``step`` is a free-running source step (seq = step
-    index); ``timeout`` a call that got no reply; ``out`` an output the node published (name, seq).
+    index); ``timeout`` a call that got no reply; ``out`` an output the node published (name, seq);
+    ``fail`` the handler raised (name = exception type) and the incarnation ended.
     Replaying the ``in``/``step``/``reply``/``timeout`` events in this order re-creates the run.
     """
 

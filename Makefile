@@ -1,0 +1,36 @@
+# Two commands on a fresh machine: `make run` and `make test`. Both bootstrap what is missing.
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+QAM     := $(VENV)/bin/qam
+STAMP   := $(VENV)/.bootstrapped
+JS      := tests/js/node_modules/.installed
+MISSION ?= missions/default.yaml
+PYTEST_ARGS ?=
+
+.PHONY: all bootstrap run test bench clean-recordings
+
+all: test
+
+$(STAMP): pyproject.toml requirements.lock
+	@bash scripts/bootstrap.sh "$(VENV)"
+	@touch $@
+
+$(JS): tests/js/package.json
+	@cd tests/js && npm install --no-audit --no-fund --silent
+	@touch $@
+
+bootstrap: $(STAMP) $(JS)
+
+run: bootstrap
+	$(QAM) run $(MISSION)
+
+test: bootstrap
+	@bash scripts/test.sh $(PYTEST_ARGS)
+
+bench: bootstrap
+	$(PY) bench/codecs.py
+	$(PY) bench/bus.py
+	$(PY) bench/recorder.py
+
+clean-recordings:
+	rm -rf recordings/*-*/ recordings/latest

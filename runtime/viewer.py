@@ -1,0 +1,175 @@
+"""Rerun: ``qam view REC [--save out.rrd]`` and live logging (``qam run --rerun spawn|save``).
+
+One log call per thing shown, entity paths that mirror the world: transforms build the frame tree
+under ``/world``; point clouds sit in their frame; images under ``/images/<topic>``; numbers under
+``/plots``; node logs and lifecycle under ``/logs``. The timeline is ``sim_time``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import signal
+import sys
+import threading
+from pathlib import Path
+
+import rerun as rr
+import rerun.blueprint as rrb
+
+from runtime.console import Console
+from runtime.mission import topic_types
+from runtime.recording import Recording, resolve_recording
+
+_SKIP = ("_trace/", "_control")
+_LEVELS = {"debug": "DEBUG", "info": "INFO", "warning": "WARN", "error": "ERROR"}
+
+
+class RerunLogger:
+    """Maps each qam message to Rerun archetypes."""
+
+    def __init__(self, stream: rr.RecordingStream):
+        self.rr = stream
+        self.parents: dict[str, str] = {}
+        self.image_topics: list[str] = []
+        self.sent_blueprint = False
+
+    def frame_path(self, frame: str) -> str:
+        parts, seen = [], set()
+        while frame and frame != "world" and frame not in seen:
+            seen.add(frame)
+            parts.append(frame)
+            frame = self.parents.get(frame, "world")
+        return "/world" + "".join(f"/{p}" for p in reversed(parts))
+
+    def blueprint(self) -> rrb.Blueprint:
+        images = [rrb.Spatial2DView(name=t, origin=f"/images/{t}") for t in self.image_topics]
+        right = [rrb.TimeSeriesView(name="plots", origin="/plots"), rrb.TextLogView(name="logs", origin="/logs")]
+        cols = [rrb.Spatial3DView(name="scene", origin="/world")]
+        if images:
+            cols.append(rrb.Vertical(*images))
+        cols.append(rrb.Vertical(*right))
+        return rrb.Blueprint(rrb.Horizontal(*cols), collapse_panels=True)
+
+    def log(self, topic: str, model, data: bytes) -> None:
+        if topic.startswith(_SKIP) or model is None:
+            return
+        msg = model.codec().decode(data)
+        self.rr.set_time("sim_time", duration=msg.header.stamp_ns * 1e-9)
+        name = model.schema_name
+        if name == "foxglove.RawImage":
+            self._image(topic, msg)
+        elif name == "foxglove.PointCloud":
+            path = f"{self.frame_path(msg.header.frame_id)}/{topic.replace('/', '_')}"
+            self.rr.log(path, rr.Points3D(msg.xyz(), colors=msg.rgb(), radii=0.003))
+        elif name == "foxglove.FrameTransforms":
+            for t in msg.transforms:
+                self.parents[t.child_frame_id] = t.parent_frame_id
+                tr, q = t.translation, t.rotation
+                self.rr.log(self.frame_path(t.child_frame_id),
+                            rr.Transform3D(translation=[tr.x, tr.y, tr.z], rotation=rr.Quaternion(xyzw=[q.x, q.y, q.z, q.w])))
+        elif name == "qam.Log":
+            self.rr.log(f"/logs/{msg.node}", rr.TextLog(msg.message, level=_LEVELS.get(msg.level, "INFO")))
+        elif name == "qam.Lifecycle":
+            text = f"{msg.node} {msg.state}" + (f": {msg.detail}" if msg.detail else "")
+            self.rr.log("/logs/lifecycle", rr.TextLog(text, level="ERROR" if msg.state in ("failed", "aborted") else "INFO"))
+        elif name == "qam.Heartbeat":
+            self.rr.log(f"/plots/runtime/{msg.node}/queue_depth", rr.Scalars(float(msg.queue_depth)))
+        elif name == "qam.JointState":
+            for j, p in zip(msg.names, msg.position):
+                self.rr.log(f"/plots/{topic}/{j}", rr.Scalars(float(p)))
+        elif name != "qam.Clock":
+            self._numbers(topic, json.loads(data))
+
+    def _image(self, topic: str, msg) -> None:
+        if topic not in self.image_topics:
+            self.image_topics.append(topic)
+            self.rr.send_blueprint(self.blueprint())
+        a = msg.to_numpy()
+        if msg.encoding in ("32FC1",):
+            self.rr.log(f"/images/{topic}", rr.DepthImage(a, meter=1.0))
+        elif msg.encoding in ("16UC1", "mono16"):
+            self.rr.log(f"/images/{topic}", rr.DepthImage(a, meter=1000.0))
+        else:
+            self.rr.log(f"/images/{topic}", rr.Image(a[..., ::-1] if msg.encoding == "bgr8" else a))
+
+    def _numbers(self, topic: str, obj: dict) -> None:
+        for k, v in obj.items():
+            if k != "header" and isinstance(v, (int, float)) and not isinstance(v, bool):
+                self.rr.log(f"/plots/{topic}/{k}", rr.Scalars(float(v)))
+
+
+def view_recording(path: str | Path, save: Path | None, console: Console) -> None:
+    from runtime.verify import load_mission_of
+
+    path = resolve_recording(path)
+    stream = rr.RecordingStream("qam", recording_id=str(path.resolve()))
+    logger = RerunLogger(stream)
+    with Recording(path) as rec:
+        types = topic_types(load_mission_of(rec))
+        logger.image_topics = sorted(t for t in rec.topics if rec.schema_of(t) == "foxglove.RawImage")
+        if save:
+            stream.save(str(save), default_blueprint=logger.blueprint())
+        else:
+            stream.spawn(default_blueprint=logger.blueprint())
+        n = skipped = 0
+        for m in rec.messages():
+            try:
+                logger.log(m.topic, types.get(m.topic), m.data)
+                n += 1
+            except Exception:
+                skipped += 1  # malformed samples are kept in the recording but cannot be shown
+        if skipped:
+            console.warn(f"skipped {skipped} malformed message(s)")
+    stream.flush()
+    stream.disconnect()
+    console.info(f"logged {n} messages to Rerun" + (f": {save}" if save else ""))
+
+
+def live(namespace: str, connect: list[str], run_dir: Path, mode: str) -> int:
+    """A bus subscriber that logs everything to Rerun while the mission runs."""
+    from runtime.bus import Bus, peer_config
+    from runtime.mission import parse_mission
+
+    mission = parse_mission((run_dir / "mission.yaml").read_text(), str(run_dir / "mission.yaml"))
+    types = topic_types(mission)
+    stream = rr.RecordingStream("qam", recording_id=namespace)
+    logger = RerunLogger(stream)
+    if mode == "save":
+        stream.save(str(run_dir / "recording.rrd"), default_blueprint=logger.blueprint())
+    else:
+        stream.spawn(default_blueprint=logger.blueprint())
+    q: queue.Queue = queue.Queue(maxsize=256)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    bus = Bus.open(peer_config(connect, mission.bus.shared_memory), namespace)
+    bus.subscribe("**", lambda raw: q.put(raw))
+    while not stop.is_set() or not q.empty():
+        try:
+            raw = q.get(timeout=0.1)
+        except queue.Empty:
+            continue
+        try:
+            logger.log(raw.topic, types.get(raw.topic), raw.payload)
+        except Exception as exc:  # a malformed message must not stop the viewer
+            print(f"viewer: skipped {raw.topic}: {type(exc).__name__}", file=sys.stderr)
+    bus.close()
+    stream.flush()
+    stream.disconnect()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m runtime.viewer")
+    p.add_argument("--live", action="store_true", required=True)
+    p.add_argument("--namespace", required=True)
+    p.add_argument("--run-dir", type=Path, required=True)
+    p.add_argument("--connect", action="append", default=[])
+    p.add_argument("--mode", choices=["spawn", "save"], default="save")
+    a = p.parse_args(argv)
+    return live(a.namespace, a.connect, a.run_dir, a.mode)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

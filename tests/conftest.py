@@ -1,0 +1,106 @@
+"""Helpers: run the real ``qam`` CLI in subprocesses, write missions, read recordings back."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+
+def qam_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "runtime.cli", *args]
+
+
+def env() -> dict[str, str]:
+    e = dict(os.environ)
+    e["PYTHONPATH"] = str(REPO)
+    e.pop("FORCE_COLOR", None)
+    e["NO_COLOR"] = "1"
+    e["COLUMNS"] = "200"
+    return e
+
+
+def qam(*args: str, timeout: float = 120, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run(qam_cmd(*args), capture_output=True, text=True, timeout=timeout, env=env(),
+                          cwd=cwd or REPO)
+
+
+def qam_bg(*args: str, cwd: Path | None = None) -> subprocess.Popen:
+    return subprocess.Popen(qam_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=env(), cwd=cwd or REPO, start_new_session=True)
+
+
+def write_mission(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def run_mission(tmp_path: Path, text: str, *extra: str, name: str = "m.yaml", timeout: float = 120):
+    mission = write_mission(tmp_path / name, text)
+    out = tmp_path / "run"
+    proc = qam("run", str(mission), "--out", str(out), *extra, timeout=timeout)
+    return proc, out
+
+
+def messages(run_dir: Path, topic: str) -> list[dict]:
+    """Decoded JSON messages of one topic, in log order."""
+    from runtime.recording import Recording
+
+    with Recording(run_dir) as rec:
+        return [json.loads(m.data) for m in rec.messages(topics=[topic])]
+
+
+def descendants_alive(pid: int) -> list[int]:
+    try:
+        return [p.pid for p in psutil.Process(pid).children(recursive=True) if p.is_running()]
+    except psutil.NoSuchProcess:
+        return []
+
+
+def qam_processes_for(run_dir: Path) -> list[psutil.Process]:
+    """Any process still running whose command line names this run folder."""
+    out = []
+    for p in psutil.process_iter(["cmdline"]):
+        try:
+            if str(run_dir) in " ".join(p.info["cmdline"] or []):
+                out.append(p)
+        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            pass
+    return out
+
+
+def wait_for(predicate, timeout: float, interval: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return False
+
+
+def wait_running(run_dir: Path, timeout: float = 60) -> bool:
+    """True once the runtime has sent 'start' (seen as data on the bus: the recording grows)."""
+    return wait_for(lambda: (run_dir / "recording.mcap").exists()
+                    and (run_dir / "recording.mcap").stat().st_size > 4096, timeout)
+
+
+def stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout: float = 60) -> tuple[int, str, str]:
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=timeout)
+    return proc.returncode, out, err
+
+
+@pytest.fixture
+def free_port() -> int:
+    from runtime.bus import free_port as fp
+
+    return fp()

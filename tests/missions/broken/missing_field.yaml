@@ -1,0 +1,3 @@
+name: missingfield
+nodes:
+  - component: components.demo.nodes:Counter

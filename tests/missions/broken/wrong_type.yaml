@@ -1,0 +1,6 @@
+name: wrongtype
+seed: "many"
+nodes:
+  - name: counter
+    component: components.demo.nodes:Counter
+    config: {rate_hz: fast}
