@@ -1,0 +1,174 @@
+"""Supervision: restart policies, clean aborts, signals, SIGKILL + recover, no orphan processes."""
+import os
+import signal
+import threading
+import time
+
+import psutil
+import pytest
+
+from conftest import messages, qam, qam_bg, qam_processes_for, run_mission, stop, wait_for, write_mission
+from runtime.bus import Bus, peer_config
+from runtime.recording import Recording
+
+CRASHING = """
+name: crashing
+duration_s: 3
+nodes:
+  - name: counter
+    component: components.demo.nodes:Counter
+    config: {rate_hz: 10}
+  - name: crasher
+    component: components.demo.nodes:Crasher
+    config: {fail_after: 3, only_first_incarnation: ONLY}
+    inputs: {value: counter/value}
+    restart: {policy: POLICY, max_restarts: 2, backoff_s: 0.1}
+"""
+
+ENDLESS = """
+name: endless
+nodes:
+  - name: counter
+    component: components.demo.nodes:Counter
+    config: {rate_hz: 50}
+  - name: scaler
+    component: components.demo.nodes:Scaler
+    inputs: {value: counter/value}
+"""
+
+
+def _mission(policy: str, only: bool) -> str:
+    return CRASHING.replace("POLICY", policy).replace("ONLY", "true" if only else "false")
+
+
+def test_on_failure_restarts_and_the_mission_completes(tmp_path):
+    proc, out = run_mission(tmp_path, _mission("on-failure", True))
+    assert proc.returncode == 0, proc.stderr
+    assert "node 'crasher' failed (code 1): ValueError: deliberate failure on input 3" in " ".join(proc.stderr.split())
+    states = [(m["node"], m["state"]) for m in messages(out, "_lifecycle/runtime")]
+    assert ("crasher", "restarting") in states
+    passed = messages(out, "crasher/passed")
+    assert {m["header"]["incarnation"] for m in passed} == {0, 1}
+
+
+def test_restarts_exhausted_abort_with_the_nodes_last_error(tmp_path):
+    proc, out = run_mission(tmp_path, _mission("on-failure", False))
+    text = " ".join(proc.stderr.split())
+    assert proc.returncode == 1, text
+    assert "mission 'crashing' aborted: node 'crasher' failed after 2 restart(s) (exit code 1): " \
+           "ValueError: deliberate failure on input 3" in text
+    assert "Traceback" not in text
+    info = qam("info", str(out))  # the recording is complete and indexed
+    assert info.returncode == 0, info.stderr
+    life = [m["state"] for m in messages(out, "_lifecycle/crasher")]
+    assert life.count("failed") == 3
+
+
+def test_never_policy_aborts_at_once_with_a_valid_recording(tmp_path):
+    proc, out = run_mission(tmp_path, _mission("never", False))
+    assert proc.returncode == 1
+    assert "node 'crasher' failed (exit code 1)" in " ".join(proc.stderr.split())
+    with Recording(out) as rec:
+        assert rec.summary.statistics.message_count > 0
+    assert [m["state"] for m in messages(out, "_lifecycle/runtime")][-1] == "failed"
+    assert not qam_processes_for(out)
+
+
+def test_setup_failure_names_the_node(tmp_path):
+    proc, _ = run_mission(tmp_path, """
+name: badsetup
+nodes:
+  - name: camera
+    component: components.demo.sensors:FakeRgbd
+    config: {width: 100000000, height: 100000}
+""")
+    text = " ".join(proc.stderr.split())
+    assert proc.returncode == 1 and "node 'camera'" in text and "setup failed" in text and "Traceback" not in text
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_stops_everything_and_keeps_a_valid_recording(tmp_path, sig):
+    mission = write_mission(tmp_path / "m.yaml", ENDLESS)
+    out = tmp_path / "run"
+    proc = qam_bg("run", str(mission), "--out", str(out))
+    assert wait_for(lambda: len(qam_processes_for(out)) >= 4, 30)
+    time.sleep(3)
+    children = [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
+    code, _, err = stop(proc, sig)
+    assert code == 128 + int(sig), err
+    assert wait_for(lambda: not any(psutil.pid_exists(p) and psutil.Process(p).status() != psutil.STATUS_ZOMBIE
+                                    for p in children), 10), "orphan processes left"
+    scaled = messages(out, "scaler/scaled")
+    counter = messages(out, "counter/value")
+    assert len(counter) >= 50 and len(scaled) == len(counter)  # the pipeline drained before stopping
+    assert [m["state"] for m in messages(out, "_lifecycle/scaler")][-1] == "stopped"
+
+
+def test_sigkill_of_the_whole_runtime_then_recover(tmp_path, free_port):
+    """Kill -9 everything mid-run; `qam recover` keeps >= 99 % of what was on the bus."""
+    text = ENDLESS + f"bus: {{listen: ['tcp/127.0.0.1:{free_port}']}}\nrecorder: {{chunk_seconds: 1.0}}\n"
+    mission = write_mission(tmp_path / "m.yaml", text)
+    out = tmp_path / "run"
+    proc = qam_bg("run", str(mission), "--out", str(out), "--namespace", "kill")
+    seen: dict[str, int] = {}
+    lock = threading.Lock()
+
+    def count(raw):
+        with lock:
+            seen[raw.topic] = seen.get(raw.topic, 0) + 1
+
+    with Bus.open(peer_config([f"tcp/127.0.0.1:{free_port}"]), "kill") as bus:
+        bus.subscribe("**", count)
+        assert wait_for(lambda: seen.get("counter/value", 0) > 100, 60)
+        time.sleep(1.7)  # mid-chunk
+        everyone = [proc.pid] + [p.pid for p in psutil.Process(proc.pid).children(recursive=True)]
+        for pid in everyone:
+            os.kill(pid, signal.SIGKILL)
+        time.sleep(0.5)
+    proc.wait(timeout=10)
+    assert not qam_processes_for(out)
+    broken = out / "recording.mcap"
+    unreadable = qam("info", str(broken))
+    assert unreadable.returncode == 2 and "qam recover" in unreadable.stderr and "Traceback" not in unreadable.stderr
+    rec = qam("recover", str(broken))
+    assert rec.returncode == 0, rec.stderr
+    import re
+    from_journal = int(re.search(r"(\d+) from its journal", " ".join(rec.stderr.split())).group(1))
+    assert from_journal > 0  # the open chunk died with the writer; its journal kept it
+    fixed = out / "recording.recovered.mcap"
+    with Recording(fixed) as r:
+        counts = {t: r.summary.statistics.channel_message_counts[c.id] for t, c in r.topics.items()}
+    for topic in ["counter/value", "scaler/scaled", "clock/clock"]:
+        assert counts[topic] >= 0.99 * seen[topic], (topic, counts[topic], seen[topic])
+    total_seen = sum(seen.values())
+    assert sum(counts.values()) >= 0.99 * total_seen
+    assert broken.read_bytes()[:8] == fixed.read_bytes()[:8]  # the original file is left as it was
+
+
+def test_frozen_node_is_detected_by_heartbeat(tmp_path):
+    mission = write_mission(tmp_path / "m.yaml", ENDLESS + "heartbeat_timeout_s: 2\n")
+    out = tmp_path / "run"
+    proc = qam_bg("run", str(mission), "--out", str(out))
+    assert wait_for(lambda: any("--node scaler" in " ".join(p.cmdline()) for p in qam_processes_for(out)), 30)
+    time.sleep(2)
+    scaler = next(p for p in qam_processes_for(out) if "--node scaler" in " ".join(p.cmdline()))
+    scaler.suspend()  # SIGSTOP: alive but silent
+    _, err = proc.communicate(timeout=60)
+    text = " ".join(err.split())
+    assert proc.returncode == 1, text
+    assert "node 'scaler' failed" in text and "no heartbeat for 2 s" in text
+    assert not qam_processes_for(out)
+
+
+def test_corrupt_and_missing_recordings_are_reported(tmp_path):
+    garbage = tmp_path / "g.mcap"
+    garbage.write_bytes(b"\x89MCAP0\r\n" + os.urandom(500))
+    for cmd in (["info"], ["view", "--save", str(tmp_path / "x.rrd")], ["replay"], ["recover"]):
+        proc = qam(cmd[0], str(garbage), *cmd[1:], timeout=60) if cmd[0] != "view" else qam("view", str(garbage), *cmd[1:])
+        text = proc.stdout + proc.stderr
+        assert "Traceback" not in text, (cmd, text)
+        if cmd[0] != "recover":
+            assert proc.returncode == 2, (cmd, text)
+            assert str(garbage) in " ".join(text.split())
+    missing = qam("info", str(tmp_path / "none.mcap"))
+    assert missing.returncode == 2 and "no such recording" in missing.stderr
