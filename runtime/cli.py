@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -152,6 +153,9 @@ def view(recording: Path = typer.Argument(..., help="recording (.mcap or run fol
 
 
 def main() -> None:
+    # components are looked up from the working directory too (your own nodes, next to your missions)
+    if os.getcwd() not in sys.path:
+        sys.path.insert(0, os.getcwd())
     try:
         rc = app(standalone_mode=False)
         sys.exit(rc if isinstance(rc, int) else 0)

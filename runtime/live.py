@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import queue
 import signal
 import sys
 import threading
@@ -18,6 +17,7 @@ from pathlib import Path
 
 from runtime.bus import Bus, Envelope, RawMessage, peer_config
 from runtime.executor import Executor, describe_exception
+from runtime.inbox import Empty, Inbox
 from runtime.mission import load_component, parse_mission
 from schemas.header import Header
 from schemas.message import Message
@@ -129,20 +129,14 @@ class LiveRunner:
         self.bus = Bus.open(peer_config(self.spec.connect or connect, mission.bus.shared_memory), namespace)
         self.sink = LiveSink(self.bus, node, incarnation)
         self.incarnation = incarnation
-        self.queue: queue.Queue = queue.Queue(maxsize=self.spec.queue_size)
         self.started = threading.Event()
         self.stopping = threading.Event()
+        self.queue: Inbox[RawMessage] = Inbox(self.spec.queue_size, self.stopping)
         self.executor: Executor | None = None
 
     # zenoh threads ------------------------------------------------------------------------
     def _enqueue(self, raw: RawMessage) -> None:
-        while True:
-            try:
-                self.queue.put(raw, timeout=0.5)  # a full queue blocks the publisher (BLOCK)
-                return
-            except queue.Full:
-                if self.stopping.is_set():
-                    return
+        self.queue.put(raw)  # a full inbox blocks the publisher (BLOCK)
 
     def _on_control(self, raw: RawMessage) -> None:
         try:
@@ -219,9 +213,9 @@ class LiveRunner:
                     next_step = now
                 timeout = max(0.0, next_step - now)
             try:
-                raw = self.queue.get(timeout=timeout) if timeout > 0 else self.queue.get_nowait()
+                raw = self.queue.get(timeout=timeout)
                 ex.handle(raw)
-            except queue.Empty:
+            except Empty:
                 pass
             if rate and self.started.is_set() and next_step is not None and time.monotonic() >= next_step:
                 ex.step(step_index)
@@ -237,7 +231,7 @@ class LiveRunner:
         while time.monotonic() < deadline:
             try:
                 ex.handle(self.queue.get(timeout=DRAIN_QUIET_S))
-            except queue.Empty:
+            except Empty:
                 return
 
     def _fail(self, detail: str) -> int:

@@ -11,7 +11,6 @@ import argparse
 import json
 import os
 import platform
-import queue
 import signal
 import sys
 import threading
@@ -20,6 +19,7 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 
 from runtime.bus import Bus, Envelope, RawMessage, peer_config
+from runtime.inbox import Empty, Inbox
 from runtime.mission import parse_mission, topic_types
 from runtime.recording import RecordingWriter
 from schemas.header import Header
@@ -56,10 +56,10 @@ class Recorder:
              "qam.versions": package_versions()},
             [("mission.yaml", "application/yaml", mission_text.encode())]
             + ([("mission.source.yaml", "application/yaml", source.read_bytes())] if source.exists() else []))
-        self.queue: queue.Queue = queue.Queue(maxsize=QUEUE_ITEMS)
         self.bus = Bus.open(peer_config(connect, self.mission.bus.shared_memory), namespace)
         self.stopping = threading.Event()
         self.finish = threading.Event()  # set once the bus is closed: the writer may then end
+        self.queue: Inbox = Inbox(QUEUE_ITEMS, self.finish)
         self.received = 0
         self.last_stamp = 0
         self.counts: dict[str, int] = {}
@@ -69,21 +69,14 @@ class Recorder:
     def _on_sample(self, raw: RawMessage) -> None:
         if self.excluded and raw.topic.startswith(self.excluded):
             return
-        item = (raw, time.time_ns())
-        while True:
-            try:
-                self.queue.put(item, timeout=1.0)
-                return
-            except queue.Full:
-                if self.finish.is_set():
-                    return
+        self.queue.put((raw, time.time_ns()))  # full: blocks the publishers (BLOCK), never drops
 
     def _write_loop(self) -> None:
         w = self.writer
         while True:
             try:
                 raw, wall = self.queue.get(timeout=0.05)
-            except queue.Empty:
+            except Empty:
                 w.tick()
                 if self.finish.is_set():
                     return

@@ -39,11 +39,19 @@ def _die_with_parent() -> None:
         pass
 
 
+# glibc serves blocks above 128 KiB with a fresh mmap and unmaps them on free, so every camera
+# frame page-faults its way in again (~0.6 ms per MB, 10x a memcpy; bench/codecs.py). Frames up
+# to 32 MiB (glibc's ceiling for this knob) come from the reused heap instead.
+ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": "33554432", "MALLOC_TRIM_THRESHOLD_": "268435456",
+                 "MALLOC_ARENA_MAX": "1"}  # one arena: zenoh threads allocate, the handler thread frees
+
+
 def child_env() -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONHASHSEED"] = "0"  # str hashes (set order) must not differ between runs
     env["PYTHONUNBUFFERED"] = "1"
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.update(ALLOCATOR_ENV)
+    env["PYTHONPATH"] = os.pathsep.join([os.getcwd(), str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     return env
 
 

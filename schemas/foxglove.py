@@ -102,7 +102,11 @@ def _file_set(root: str) -> bytes:
 class ProtoCodec:
     """Codec for a pydantic model mirrored onto a Foxglove protobuf message.
 
-    The model class provides ``to_proto(self, pb)`` and ``from_proto(cls, pb, header)``.
+    The model class provides ``to_proto(self, pb)`` and ``from_proto(cls, pb, header)``. A class
+    with a large ``bytes`` field names it in ``proto_bulk_field``: ``to_proto`` leaves it out and the
+    codec appends it as a length-delimited field after the rest. Protobuf readers accept fields in
+    any order, and this skips two copies through upb (assigning and serialising 1 MB costs ~1 ms;
+    the join below is one memcpy, see ``bench/codecs.py``).
     """
 
     message_encoding = "protobuf"
@@ -115,6 +119,10 @@ class ProtoCodec:
         self.pb_class = message_factory.GetMessageClass(_pool.FindMessageTypeByName(type_name))
         self._file = f"foxglove/{type_name.split('.', 1)[1]}.proto"
         self._schema = _file_set(self._file)
+        self.bulk_field: str | None = getattr(cls, "proto_bulk_field", None)
+        if self.bulk_field:
+            number = self.pb_class.DESCRIPTOR.fields_by_name[self.bulk_field].number
+            self._bulk_tag = _varint((number << 3) | 2)
 
     def schema_name(self) -> str:
         return self.type_name
@@ -129,7 +137,11 @@ class ProtoCodec:
         qh.stamp_ns, qh.seq, qh.frame_id, qh.source, qh.incarnation, qh.reply_to = (
             h.stamp_ns, h.seq, h.frame_id, h.source, h.incarnation, h.reply_to)
         msg.to_proto(pb)
-        return pb.SerializeToString(deterministic=True)
+        head = pb.SerializeToString(deterministic=True)
+        if not self.bulk_field:
+            return head
+        bulk = getattr(msg, self.bulk_field)
+        return b"".join((head, self._bulk_tag, _varint(len(bulk)), bulk)) if bulk else head
 
     def _parse(self, data: bytes):
         pb = self.pb_class()
@@ -148,6 +160,17 @@ class ProtoCodec:
 
     def decode_header(self, data: bytes) -> Header:
         return self._header(self._parse(data))
+
+
+def _varint(value: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, value = value & 0x7F, value >> 7
+        if value:
+            out.append(byte | 0x80)
+        else:
+            out.append(byte)
+            return bytes(out)
 
 
 def set_timestamp(ts, stamp_ns: int) -> None:

@@ -9,6 +9,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from schemas.scene import SceneSpec
+
 NAME_PATTERN = r"^[a-z][a-z0-9_]*$"
 COMPONENT_PATTERN = r"^[A-Za-z_][\w.]*:[A-Za-z_]\w*$"
 RESERVED_NODE_NAMES = {"runtime", "recorder", "clock_builtin"}
@@ -99,7 +101,7 @@ class Mission(_Strict):
     bus: BusConfig = Field(default_factory=BusConfig)
     clock: ClockConfig = Field(default_factory=ClockConfig)
     recorder: RecorderConfig = Field(default_factory=RecorderConfig)
-    scene: dict[str, Any] | None = Field(None, description="simulated world; read by the sim component")
+    scene: SceneSpec | None = Field(None, description="simulated world (room, wall mockup, defects); read by the sim")
     nodes: list[NodeSpec] = Field(min_length=1)
 
     @model_validator(mode="after")

@@ -21,6 +21,7 @@ _NUMPY = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), 
 
 class _Proto(Message):
     proto_type: ClassVar[str] = ""
+    proto_bulk_field: ClassVar[str | None] = None  # see ProtoCodec
 
     @classmethod
     def make_codec(cls):
@@ -32,6 +33,7 @@ class RawImage(_Proto):
 
     schema_name = "foxglove.RawImage"
     proto_type = "foxglove.RawImage"
+    proto_bulk_field = "data"
     width: int = Field(ge=0)
     height: int = Field(ge=0)
     encoding: str
@@ -65,8 +67,8 @@ class RawImage(_Proto):
     def to_proto(self, pb) -> None:
         set_timestamp(pb.timestamp, self.header.stamp_ns)
         pb.frame_id = self.header.frame_id
-        pb.width, pb.height, pb.encoding, pb.step, pb.data = (
-            self.width, self.height, self.encoding, self.step, self.data)
+        pb.width, pb.height, pb.encoding, pb.step = self.width, self.height, self.encoding, self.step
+        # ``data`` is appended by ProtoCodec (bulk_field): copying it into protobuf costs ~1 ms/MB
 
     @classmethod
     def from_proto(cls, pb, header: Header) -> "RawImage":
@@ -123,6 +125,7 @@ class PointCloud(_Proto):
 
     schema_name = "foxglove.PointCloud"
     proto_type = "foxglove.PointCloud"
+    proto_bulk_field = "data"
     pose: Pose = Field(default_factory=Pose)
     point_stride: int = Field(ge=1)
     fields: list[PackedField]
@@ -181,7 +184,7 @@ class PointCloud(_Proto):
         pb.point_stride = self.point_stride
         for f in self.fields:
             pb.fields.add(name=f.name, offset=f.offset, type=_FIELD_TYPES[f.type])
-        pb.data = self.data
+        # ``data`` is appended by ProtoCodec (bulk_field)
 
     @classmethod
     def from_proto(cls, pb, header: Header) -> "PointCloud":
