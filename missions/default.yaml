@@ -1,19 +1,22 @@
-# A small pipeline that shows the runtime: a seeded noisy source, a transform and a two-input node.
-name: demo
-description: counter -> scaler, adder(counter, scaler), all recorded
+# The default mission (`make run`, `qam run`): until the planners exist, the fixed sweep.
+# The walking skeleton: the simulated robot sweeps both faces of the wall mockup, captures frames
+# with the exploration and inspection cameras and the laser range finders, and records everything.
+# The planners of later issues replace the sweep node.
+name: sweep
+description: sim + arm controller + fixed inspection sweep of the L-shaped mockup
 seed: 7
-duration_s: 5
-clock:
-  rate_hz: 100
-  real_time_factor: 1.0
+stop_when: [sweep]
+duration_s: 600
+heartbeat_timeout_s: 15
+clock: {provider: sim, real_time_factor: 2.0}
+scene: {}                     # paper defaults; see `qam schema mission` -> SceneSpec
 nodes:
-  - name: counter
-    component: components.demo.nodes:Counter
-    config: {rate_hz: 30, noise: 0.1}
-  - name: scaler
-    component: components.demo.nodes:Scaler
-    config: {gain: 3}
-    inputs: {value: counter/value}
-  - name: adder
-    component: components.demo.nodes:Adder
-    inputs: {a: counter/value, b: scaler/scaled}
+  - name: sim
+    component: components.sim.node:Sim
+    inputs: {trajectory: arm/trajectory, capture: sweep/capture}
+  - name: arm
+    component: components.arm.controller:ArmController
+    inputs: {goal: sweep/goal, joint_states: sim/joint_states}
+  - name: sweep
+    component: components.sweep.node:Sweep
+    inputs: {result: arm/result, captures: sim/captures}

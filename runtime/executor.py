@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import traceback
 import zlib
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -54,7 +55,8 @@ class DroppedMessage(Exception):
 
 
 class Executor:
-    def __init__(self, node_cls: type[Node], spec: NodeSpec, mission: Mission, incarnation: int, sink: Sink):
+    def __init__(self, node_cls: type[Node], spec: NodeSpec, mission: Mission, incarnation: int, sink: Sink,
+                 run_dir: Path | None = None):
         self.spec, self.mission, self.sink = spec, mission, sink
         self.incarnation = incarnation
         self.now_ns = 0
@@ -67,7 +69,8 @@ class Executor:
         # input topic -> (input name, model)
         self.input_topics: dict[str, tuple[str, type[Message]]] = {}
         for name, model in node_cls.inputs.items():
-            self.input_topics[spec.inputs[name]] = (name, model)
+            if name in spec.inputs:  # optional inputs may be left unwired
+                self.input_topics[spec.inputs[name]] = (name, model)
         self.has_clock = bool(node_cls.timers or node_cls.uses_clock) and not self.is_clock_provider
         if self.has_clock:
             from schemas.std import Clock
@@ -83,6 +86,8 @@ class Executor:
         node.config = node_cls.Config.model_validate(spec.config)
         node.rng = node_rng(mission.seed, spec.name)
         node.incarnation = incarnation
+        node.mission = mission
+        node.run_dir = run_dir
         node._executor = self
         node.__init__()
         self.node = node

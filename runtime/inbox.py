@@ -12,7 +12,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from typing import Generic, TypeVar
+from typing import Callable, Generic, TypeVar
 
 T = TypeVar("T")
 Empty = queue.Empty
@@ -20,25 +20,45 @@ _FULL_POLL_S = 0.0005
 
 
 class Inbox(Generic[T]):
-    def __init__(self, maxsize: int, stopping: threading.Event | None = None):
+    """Bounded by item count and, when ``size_of`` is given, by the bytes it holds."""
+
+    def __init__(self, maxsize: int, stopping: threading.Event | None = None, max_bytes: int = 0,
+                 size_of: Callable[[T], int] | None = None):
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self.maxsize = maxsize
+        self.max_bytes = max_bytes if size_of else 0
+        self._size_of = size_of
+        self._bytes = 0
+        self._lock = threading.Lock()
         self._stopping = stopping or threading.Event()
+
+    def _full(self) -> bool:
+        return bool((self.maxsize and self._q.qsize() >= self.maxsize)
+                    or (self.max_bytes and self._bytes >= self.max_bytes))
 
     def put(self, item: T) -> bool:
         """Blocks while full; returns False (item discarded) only once the process is stopping."""
-        while self.maxsize and self._q.qsize() >= self.maxsize:
+        while self._full():
             if self._stopping.is_set():
                 return False
             time.sleep(_FULL_POLL_S)
+        if self.max_bytes:
+            with self._lock:
+                self._bytes += self._size_of(item)
         self._q.put(item)
         return True
 
     def get(self, timeout: float | None = None) -> T:
         """Raises :class:`Empty` after ``timeout`` s (0: don't wait)."""
-        if timeout is not None and timeout <= 0:
-            return self._q.get_nowait()
-        return self._q.get(timeout=timeout)
+        item = self._q.get_nowait() if timeout is not None and timeout <= 0 else self._q.get(timeout=timeout)
+        if self.max_bytes:
+            with self._lock:
+                self._bytes -= self._size_of(item)
+        return item
+
+    @property
+    def bytes(self) -> int:
+        return self._bytes
 
     def qsize(self) -> int:
         return self._q.qsize()

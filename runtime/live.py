@@ -28,6 +28,7 @@ TRACE_FLUSH_S = 0.1
 TRACE_FLUSH_EVENTS = 512
 DRAIN_QUIET_S = 0.2
 DRAIN_MAX_S = 5.0
+STALL_S = 10.0  # stop waiting for a recorder that writes nothing for this long
 
 
 class LiveSink:
@@ -125,6 +126,7 @@ class LiveSink:
 class LiveRunner:
     def __init__(self, run_dir: Path, node: str, namespace: str, connect: list[str], incarnation: int):
         mission = parse_mission((run_dir / "mission.yaml").read_text(), str(run_dir / "mission.yaml"))
+        self.run_dir = run_dir
         self.mission, self.spec = mission, mission.node(node)
         self.bus = Bus.open(peer_config(self.spec.connect or connect, mission.bus.shared_memory), namespace)
         self.sink = LiveSink(self.bus, node, incarnation)
@@ -132,6 +134,7 @@ class LiveRunner:
         self.started = threading.Event()
         self.stopping = threading.Event()
         self.queue: Inbox[RawMessage] = Inbox(self.spec.queue_size, self.stopping)
+        self.recorded: dict[str, int] | None = None  # the recorder's written counts, from its heartbeats
         self.executor: Executor | None = None
 
     # zenoh threads ------------------------------------------------------------------------
@@ -150,7 +153,41 @@ class LiveRunner:
         elif ctl.command == "stop":
             self.stopping.set()
 
+    def _on_recorder_beat(self, raw: RawMessage) -> None:
+        try:
+            self.recorded = Heartbeat.codec().decode(raw.payload).received
+        except Exception:
+            pass
+
+    def _await_recorded(self, ex: Executor) -> None:
+        """Keep the session open until the recorder has written what this node published.
+
+        A zenoh session that closes drops what still waits in its send queues; when the recorder
+        is behind (back-pressure), that would be the node's last messages. The recorder's
+        heartbeats say how many messages per topic it has written.
+        """
+        if self.recorded is None or not self.mission.recorder.enabled:
+            return  # no recorder on this bus
+        excluded = tuple(self.mission.recorder.exclude)
+        sent = {**ex._seq, **{t: n for t, n in self.sink._internal_seq.items() if not t.startswith("_heartbeat/")}}
+        sent = {t: n for t, n in sent.items() if not (excluded and t.startswith(excluded))}
+        # wait while the recorder makes progress; a recorder that is not moving is not behind
+        timeout = self.mission.recorder.drain_timeout_s
+        last_total, last_progress = -1, time.monotonic()
+        while time.monotonic() - last_progress < min(timeout, STALL_S):
+            have = self.recorded or {}
+            missing = {t: n - have.get(t, 0) for t, n in sent.items() if have.get(t, 0) < n}
+            if not missing:
+                return
+            total = sum(have.values())
+            if total != last_total:
+                last_total, last_progress = total, time.monotonic()
+            time.sleep(0.05)
+        print(f"node {self.spec.name!r}: the recorder has not written {missing} (no progress for "
+              f"{min(timeout, STALL_S):g} s); exiting anyway", file=sys.stderr, flush=True)
+
     def _heartbeat_loop(self) -> None:
+        reported = False
         while not self.stopping.wait(HEARTBEAT_PERIOD_S):
             ex = self.executor
             if ex is None:
@@ -160,8 +197,12 @@ class LiveRunner:
                     node=self.spec.name, incarnation=self.incarnation, pid=os.getpid(),
                     received=dict(ex.received), dropped=dict(ex.dropped), published=dict(ex.published),
                     queue_depth=self.queue.qsize(), sim_time_ns=ex.now_ns))
-            except Exception:
-                return  # session closing
+            except Exception as exc:  # one bad beat must not silence the node for good
+                if self.stopping.is_set():
+                    return
+                if not reported:
+                    reported = True
+                    print(f"node {self.spec.name!r}: heartbeat failed: {describe_exception(exc)}", file=sys.stderr, flush=True)
 
     # main thread ---------------------------------------------------------------------------
     def run(self) -> int:
@@ -173,7 +214,7 @@ class LiveRunner:
         self.sink.lifecycle("starting")
         try:
             cls = load_component(self.spec.component)
-            ex = Executor(cls, self.spec, self.mission, self.incarnation, self.sink)
+            ex = Executor(cls, self.spec, self.mission, self.incarnation, self.sink, run_dir=self.run_dir)
             self.sink.now_ns = lambda: ex.now_ns
             ex.setup()
         except Exception as exc:
@@ -187,6 +228,7 @@ class LiveRunner:
             codec = reply_model.codec()
             self.bus.subscribe(f"{target}/reply", lambda raw, c=codec: self.sink.on_reply(raw, c))
         self.bus.subscribe("_control", self._on_control)
+        self.bus.subscribe("_heartbeat/recorder", self._on_recorder_beat)
         threading.Thread(target=self._heartbeat_loop, daemon=True).start()
         self.sink.lifecycle("ready")
         try:
@@ -198,6 +240,7 @@ class LiveRunner:
             return self._fail(describe_exception(exc))
         self.sink.flush_trace(final=True)
         self.sink.lifecycle("stopped", exit_code=0)
+        self._await_recorded(ex)
         return 0
 
     def _loop(self, ex: Executor) -> None:

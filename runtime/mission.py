@@ -194,6 +194,8 @@ def check_graph(mission: Mission, lines: _Lines, path: str) -> list[str]:
                 problem(("nodes", i, "inputs", inp), f"{n.component} has no input {inp!r} (inputs: {sorted(cls.inputs) or 'none'})")
         for inp, model in cls.inputs.items():
             ref = n.inputs.get(inp)
+            if ref is None and inp in cls.optional_inputs:
+                continue
             if ref is None:
                 problem(("nodes", i, "inputs"), f"input {inp!r} ({model.schema_name}) is not wired")
                 continue

@@ -27,7 +27,10 @@ from pydantic import BaseModel, ConfigDict
 from schemas.message import Message
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from runtime.executor import Executor
+    from schemas.mission import Mission
 
 
 class NodeConfig(BaseModel):
@@ -43,6 +46,7 @@ class CallTimeout(RuntimeError):
 class Node:
     Config: ClassVar[type[NodeConfig]] = NodeConfig
     inputs: ClassVar[dict[str, type[Message]]] = {}
+    optional_inputs: ClassVar[frozenset[str]] = frozenset()  # may be left unwired in a mission
     outputs: ClassVar[dict[str, type[Message]]] = {}
     timers: ClassVar[dict[str, float]] = {}
     services: ClassVar[dict[str, tuple[type[Message], type[Message]]]] = {}
@@ -55,6 +59,8 @@ class Node:
     config: Any
     rng: np.random.Generator
     incarnation: int
+    mission: "Mission"  # the whole (validated) mission, read-only: e.g. its ``scene``
+    run_dir: "Path | None"  # the run folder, for artefacts (a scratch folder under replay --verify)
     _executor: "Executor"
 
     def setup(self) -> None:

@@ -26,6 +26,7 @@ from schemas.header import Header
 from schemas.std import Heartbeat, Lifecycle
 
 QUEUE_ITEMS = 2048
+QUEUE_BYTES = 512 * 1024 * 1024  # beyond this the recorder pushes back on the publishers
 VERSIONED_PACKAGES = ["qam", "eclipse-zenoh", "mcap", "pydantic", "numpy", "rerun-sdk", "pybullet", "pin",
                       "ruckig", "open3d-cpu", "opencv-python-headless", "torch", "protobuf", "foxglove-schemas-protobuf"]
 
@@ -59,7 +60,7 @@ class Recorder:
         self.bus = Bus.open(peer_config(connect, self.mission.bus.shared_memory), namespace)
         self.stopping = threading.Event()
         self.finish = threading.Event()  # set once the bus is closed: the writer may then end
-        self.queue: Inbox = Inbox(QUEUE_ITEMS, self.finish)
+        self.queue: Inbox = Inbox(QUEUE_ITEMS, self.finish, max_bytes=QUEUE_BYTES, size_of=lambda item: len(item[0].payload))
         self.received = 0
         self.last_stamp = 0
         self.counts: dict[str, int] = {}
@@ -108,7 +109,7 @@ class Recorder:
         beat = self.bus.publisher("_heartbeat/recorder")
         self._publish(life, Lifecycle(node="recorder", state="ready", pid=os.getpid(),
                                       detail=str(self.writer.path)))
-        while not self.stopping.wait(0.5):
+        while not self.stopping.wait(0.25):  # stopping nodes wait on these counts
             self._publish(beat, Heartbeat(node="recorder", pid=os.getpid(), received=dict(self.counts),
                                           queue_depth=self.queue.qsize(), sim_time_ns=self.last_stamp))
         # Drain: keep subscribing until the bus has been quiet for a moment, then finish the file.

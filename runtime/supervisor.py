@@ -424,8 +424,10 @@ class Supervisor:
         try:
             if self.primary and hasattr(self, "life_pub"):
                 self._announce("runtime", "stopping", detail=self.failure or self.stop_reason or "")
+            # nodes stay until the recorder has written their last messages (see live._await_recorded)
+            grace = STOP_GRACE_S + (self.mission.recorder.drain_timeout_s if self.mission.recorder.enabled else 0)
             for layer in self._stop_order():
-                self._stop_children(layer, STOP_GRACE_S)
+                self._stop_children(layer, grace)
             self._process_events()
             if self.primary and hasattr(self, "life_pub"):
                 self._announce("runtime", "failed" if self.failure else "stopped",

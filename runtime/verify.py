@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
+import tempfile
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -181,7 +183,8 @@ def verify_node(path: Path, node: str) -> NodeResult:
                 relevant |= {f"{target}/request", f"{target}/reply"}
             codecs = {t: types[t].codec() for t in relevant if t in types and t in rec.topics}
             sink = VerifySink(node, inc, events, LazyStore(rec, codecs), result)
-            ex = Executor(cls, spec, mission, inc, sink)
+            scratch = Path(tempfile.mkdtemp(prefix=f"qam-verify-{node}-"))  # the node's artefacts go here
+            ex = Executor(cls, spec, mission, inc, sink, run_dir=scratch)
             try:
                 ex.setup()
                 while sink.pos < len(events):
@@ -208,6 +211,8 @@ def verify_node(path: Path, node: str) -> NodeResult:
                     continue
                 result.error = f"re-run raised {describe_exception(exc)}"
                 return result
+            finally:
+                shutil.rmtree(scratch, ignore_errors=True)
     return result
 
 

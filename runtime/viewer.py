@@ -14,6 +14,7 @@ import sys
 import threading
 from pathlib import Path
 
+import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -68,6 +69,13 @@ class RerunLogger:
                 tr, q = t.translation, t.rotation
                 self.rr.log(self.frame_path(t.child_frame_id),
                             rr.Transform3D(translation=[tr.x, tr.y, tr.z], rotation=rr.Quaternion(xyzw=[q.x, q.y, q.z, q.w])))
+                # a bone from parent to child: a kinematic chain draws itself as a skeleton
+                self.rr.log(f"{self.frame_path(t.parent_frame_id)}/bones/{t.child_frame_id}",
+                            rr.LineStrips3D([[[0, 0, 0], [tr.x, tr.y, tr.z]]], radii=0.02, colors=[[235, 120, 30]]))
+        elif name == "foxglove.CameraCalibration":
+            K = msg.matrix()
+            self.rr.log(self.frame_path(msg.header.frame_id),
+                        rr.Pinhole(image_from_camera=K, width=msg.width, height=msg.height, image_plane_distance=0.15))
         elif name == "qam.Log":
             self.rr.log(f"/logs/{msg.node}", rr.TextLog(msg.message, level=_LEVELS.get(msg.level, "INFO")))
         elif name == "qam.Lifecycle":
@@ -99,6 +107,30 @@ class RerunLogger:
                 self.rr.log(f"/plots/{topic}/{k}", rr.Scalars(float(v)))
 
 
+def log_scene(stream: rr.RecordingStream, run_dir: Path) -> int:
+    """The run's scene (``scene/scene.obj`` written by the sim), textured, as static meshes."""
+    from runtime.obj import read_obj
+
+    obj = run_dir / "scene" / "scene.obj"
+    if not obj.exists():
+        return 0
+    import cv2
+
+    meshes = read_obj(obj)
+    for m in meshes:
+        if m.name == "room_walls":
+            continue  # a closed box around everything would hide it in the 3D view
+        kw = {}
+        if m.texture is not None and m.uvs is not None and m.texture.exists():
+            kw = {"vertex_texcoords": np.column_stack([m.uvs[:, 0], 1 - m.uvs[:, 1]]),
+                  "albedo_texture": cv2.cvtColor(cv2.imread(str(m.texture)), cv2.COLOR_BGR2RGB)}
+        else:
+            kw = {"albedo_factor": [*m.color, 1.0]}
+        stream.log(f"/world/scene/{m.name}", rr.Mesh3D(vertex_positions=m.vertices, triangle_indices=m.triangles, **kw),
+                   static=True)
+    return len(meshes)
+
+
 def view_recording(path: str | Path, save: Path | None, console: Console) -> None:
     from runtime.verify import load_mission_of
 
@@ -112,6 +144,7 @@ def view_recording(path: str | Path, save: Path | None, console: Console) -> Non
             stream.save(str(save), default_blueprint=logger.blueprint())
         else:
             stream.spawn(default_blueprint=logger.blueprint())
+        log_scene(stream, path.parent)
         n = skipped = 0
         for m in rec.messages():
             try:

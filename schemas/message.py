@@ -99,6 +99,7 @@ def message_type(schema_name: str) -> type[Message]:
     """The class registered under an MCAP/zenoh schema name, importing the standard sets first."""
     import schemas.std  # noqa: F401  (registers)
     import schemas.sensors  # noqa: F401
+    import schemas.robot  # noqa: F401
 
     try:
         return MESSAGE_TYPES[schema_name]

@@ -86,8 +86,9 @@ class ClockConfig(_Strict):
 class RecorderConfig(_Strict):
     enabled: bool = True
     chunk_seconds: float = Field(1.0, gt=0, le=60, description="a chunk is closed at least this often")
-    compression: Literal["none", "lz4", "zstd"] = "lz4"
+    compression: Literal["none", "lz4", "zstd"] = Field("none", description="none keeps up with 2 RGB-D streams on 2 cores (bench/recorder.py); lz4/zstd save disk")
     exclude: list[str] = Field(default_factory=list, description="topic prefixes not to record")
+    drain_timeout_s: float = Field(60.0, gt=0, description="stopping nodes wait up to this long (wall) for the recorder to write their last messages")
 
 
 class Mission(_Strict):

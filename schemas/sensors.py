@@ -236,3 +236,41 @@ class JointState(Message):
     position: list[float]
     velocity: list[float] = Field(default_factory=list)
     effort: list[float] = Field(default_factory=list)
+
+
+class CameraCalibration(_Proto):
+    """Pinhole intrinsics of one camera (``foxglove.CameraCalibration``), published with every frame.
+
+    ``K`` is the 3x3 camera matrix row-major; frames are undistorted (``D`` empty, ``R`` identity).
+    """
+
+    schema_name = "foxglove.CameraCalibration"
+    proto_type = "foxglove.CameraCalibration"
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    K: list[float] = Field(min_length=9, max_length=9)
+    distortion_model: str = "plumb_bob"
+    D: list[float] = Field(default_factory=list)
+
+    @classmethod
+    def pinhole(cls, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
+                header: Header | None = None) -> "CameraCalibration":
+        return cls(header=header or Header(), width=width, height=height, K=[fx, 0, cx, 0, fy, cy, 0, 0, 1])
+
+    def matrix(self) -> np.ndarray:
+        return np.array(self.K, float).reshape(3, 3)
+
+    def to_proto(self, pb) -> None:
+        set_timestamp(pb.timestamp, self.header.stamp_ns)
+        pb.frame_id = self.header.frame_id
+        pb.width, pb.height, pb.distortion_model = self.width, self.height, self.distortion_model
+        pb.D.extend(self.D)
+        pb.K.extend(self.K)
+        pb.R.extend([1, 0, 0, 0, 1, 0, 0, 0, 1])
+        fx, cx, fy, cy = self.K[0], self.K[2], self.K[4], self.K[5]
+        pb.P.extend([fx, 0, cx, 0, 0, fy, cy, 0, 0, 0, 1, 0])
+
+    @classmethod
+    def from_proto(cls, pb, header: Header) -> "CameraCalibration":
+        return cls(header=header, width=pb.width, height=pb.height, K=list(pb.K),
+                   distortion_model=pb.distortion_model, D=list(pb.D))

@@ -1,0 +1,133 @@
+"""Ray-cast rendering of the scene: z-depth, surface ids and lit, textured colour.
+
+Open3D's ``RaycastingScene`` (Embree) finds, per pixel, the first triangle hit, its barycentric
+coordinates and normal. Colour is the object's texture (bilinear, through the triangle's uvs) or
+flat colour, lit by one point light plus ambient, with shadows from a second ray towards the light.
+Chosen over pybullet's TinyRenderer by measurement (``bench/sim.py``): depth comes for free with
+colour, textures are sampled at full resolution and shadows are exact.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from components.scene.mesh import SceneMesh
+
+
+@dataclass(frozen=True)
+class Light:
+    position_m: tuple[float, float, float]
+    intensity: float  # multiplies albedo where the light falls squarely
+    ambient: float  # everywhere, shadows included
+
+
+@dataclass
+class Hits:
+    depth: np.ndarray  # (h, w) float32 along the ray's z (camera z-depth for camera rays); inf = none
+    object_index: np.ndarray  # (h, w) int32 index into SceneMesh.objects, -1 = none
+    points: np.ndarray  # (h, w, 3) world
+    normals: np.ndarray  # (h, w, 3) unit, facing the ray origin
+    incidence: np.ndarray  # (h, w) cos of the angle between ray and normal (1 = head-on)
+
+
+def camera_rays(K: np.ndarray, width: int, height: int, rotation: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rays through pixel centres; directions have camera-z 1, so hit distance = z-depth."""
+    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    d_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
+    dirs = d_cam @ np.asarray(rotation, float).T
+    return np.broadcast_to(np.asarray(origin, float), dirs.shape), dirs
+
+
+class Raycaster:
+    def __init__(self, scene: SceneMesh):
+        self.scene = scene
+        self._rc = o3d.t.geometry.RaycastingScene()
+        self._gid_to_object: dict[int, int] = {}
+        for i, obj in enumerate(scene.objects):
+            gid = self._rc.add_triangles(o3d.core.Tensor(obj.vertices.astype(np.float32)),
+                                         o3d.core.Tensor(obj.triangles.astype(np.uint32)))
+            self._gid_to_object[int(gid)] = i
+        self._lut = np.full(max(self._gid_to_object) + 2, -1, np.int32)
+        for gid, i in self._gid_to_object.items():
+            self._lut[gid] = i
+        self.object_names = [o.name for o in scene.objects]
+
+    def cast(self, origins: np.ndarray, dirs: np.ndarray) -> dict[str, np.ndarray]:
+        shape = dirs.shape[:-1]
+        rays = np.concatenate([origins.reshape(-1, 3), dirs.reshape(-1, 3)], axis=1).astype(np.float32)
+        r = self._rc.cast_rays(o3d.core.Tensor(rays))
+        gid = r["geometry_ids"].numpy().astype(np.int64)
+        invalid = gid >= len(self._lut) - 1
+        gid[invalid] = len(self._lut) - 1
+        return {"t": r["t_hit"].numpy().reshape(shape), "object": self._lut[gid].reshape(shape),
+                "primitive": r["primitive_ids"].numpy().astype(np.int64).reshape(shape),
+                "uv": r["primitive_uvs"].numpy().reshape(*shape, 2),
+                "normal": r["primitive_normals"].numpy().reshape(*shape, 3)}
+
+    def hits(self, origins: np.ndarray, dirs: np.ndarray) -> tuple[Hits, dict]:
+        r = self.cast(origins, dirs)
+        t = r["t"].astype(np.float32)
+        points = origins + dirs * np.where(np.isfinite(t), t, 0)[..., None]
+        unit = dirs / np.linalg.norm(dirs, axis=-1, keepdims=True)
+        n = r["normal"].astype(np.float64)
+        n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+        cos = np.einsum("...i,...i->...", n, unit)
+        n = np.where(cos[..., None] > 0, -n, n)
+        return Hits(t, r["object"], points, n, np.abs(cos)), r
+
+    def albedo(self, r: dict) -> np.ndarray:
+        """Surface colour (0..1) at every hit: texture through the triangle's uvs, else flat colour."""
+        shape = r["object"].shape
+        out = np.zeros((*shape, 3), np.float32)
+        for i, obj in enumerate(self.scene.objects):
+            sel = r["object"] == i
+            if not sel.any():
+                continue
+            mat = self.scene.materials[obj.material]
+            if mat.texture is None or obj.uvs is None:
+                out[sel] = mat.color
+                continue
+            tri = obj.triangles[r["primitive"][sel]]
+            b = r["uv"][sel]
+            uv = ((1 - b[:, 0] - b[:, 1])[:, None] * obj.uvs[tri[:, 0]] + b[:, :1] * obj.uvs[tri[:, 1]]
+                  + b[:, 1:] * obj.uvs[tri[:, 2]])
+            out[sel] = _bilinear(mat.texture, uv)
+        return out
+
+    def render(self, K: np.ndarray, width: int, height: int, rotation: np.ndarray, origin: np.ndarray,
+               light: Light | None, with_color: bool = True) -> tuple[Hits, np.ndarray | None]:
+        origins, dirs = camera_rays(K, width, height, rotation, origin)
+        hits, r = self.hits(origins, dirs)
+        if not with_color or light is None:
+            return hits, None
+        albedo = self.albedo(r)
+        hit = np.isfinite(hits.depth)
+        to_light = np.asarray(light.position_m, float) - hits.points
+        dist = np.linalg.norm(to_light, axis=-1)
+        l = to_light / np.maximum(dist, 1e-9)[..., None]
+        lambert = np.clip(np.einsum("...i,...i->...", hits.normals, l), 0, None)
+        shadow_origin = hits.points + 1e-3 * hits.normals
+        sr = self.cast(np.where(hit[..., None], shadow_origin, 0), np.where(hit[..., None], l, [0, 0, 1.0]))
+        lit = ~(sr["t"] < dist - 2e-3)
+        shade = light.ambient + light.intensity * lambert * lit
+        color = albedo * shade[..., None]
+        color[~hit] = 0.0
+        return hits, color
+
+
+def _bilinear(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Sample an RGB uint8 texture at uv (v up, OBJ convention) -> float 0..1."""
+    h, w = texture.shape[:2]
+    x = np.clip(uv[:, 0] * w - 0.5, 0, w - 1)
+    y = np.clip((1 - uv[:, 1]) * h - 0.5, 0, h - 1)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    def at(yy, xx):
+        return texture[yy, xx].astype(np.float32) * (1 / 255.0)
+
+    top = at(y0, x0) * (1 - fx) + at(y0, x1) * fx
+    bottom = at(y1, x0) * (1 - fx) + at(y1, x1) * fx
+    return top * (1 - fy) + bottom * fy

@@ -1,0 +1,102 @@
+"""A fixed inspection sweep: the walking skeleton that the planners of later issues replace.
+
+One overview capture with the exploration camera, then a grid of views of each wall face with the
+inspection camera and the laser range finders, each at ``standoff_m`` in front of the face,
+looking square at it. Each view is a :class:`MoveGoal` for the D415's optical frame; a capture is
+asked for once the arm has reached it. The node says done after the last view.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from pydantic import Field
+
+from components.scene.generator import scene_for_mission
+from runtime.node import Node, NodeConfig
+from schemas.robot import CaptureInfo, CaptureRequest, MoveGoal, MoveResult
+
+
+def look_at_face(face, s: float, t: float, standoff_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Camera pose (optical: z into the face, x along it, y down) ``standoff_m`` off face point (s, t)."""
+    target = face.origin + s * face.e_s + t * face.e_t
+    rotation = np.column_stack([face.e_s, -face.e_t, -face.normal])
+    return target + standoff_m * face.normal, rotation
+
+
+def _xyzw(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    q = pin.Quaternion(rotation)
+    return float(q.x), float(q.y), float(q.z), float(q.w)
+
+
+class Sweep(Node):
+    class Config(NodeConfig):
+        standoff_m: float = Field(0.5, gt=0.2, lt=2.0, description="D415 distance from the wall")
+        overview_standoff_m: float = Field(1.6, gt=0.5)
+        rows: int = Field(3, ge=1, le=10)
+        columns_per_metre: float = Field(2.0, gt=0)
+        speed_scale: float = Field(0.6, gt=0, le=1)
+        start_after_s: float = Field(0.5, ge=0)
+
+    inputs = {"result": MoveResult, "captures": CaptureInfo}
+    outputs = {"goal": MoveGoal, "capture": CaptureRequest}
+    timers = {"kick": 0.5}
+
+    def setup(self) -> None:
+        scene = scene_for_mission(self.mission)
+        self.views = self._plan(scene.faces)
+        self.index = -1
+        self.waiting: set[str] = set()
+        self.failed: list[str] = []
+        self.started = False
+        self.timers = {"kick": max(self.config.start_after_s, 0.01)}
+
+    def _plan(self, faces) -> list[dict]:
+        views = []
+        a = faces[0]
+        pos, rot = look_at_face(a, a.length_m / 2, a.height_m / 2, self.config.overview_standoff_m)
+        views.append({"id": "overview", "frame": "kinect_optical", "pos": pos, "rot": rot, "sensors": ["kinect"]})
+        for face in faces:
+            cols = max(1, int(round(face.length_m * self.config.columns_per_metre)))
+            for j in range(self.config.rows):
+                t = face.height_m * (j + 0.5) / self.config.rows
+                order = range(cols) if j % 2 == 0 else reversed(range(cols))  # serpentine
+                for i in order:
+                    s = face.length_m * (i + 0.5) / cols
+                    pos, rot = look_at_face(face, s, t, self.config.standoff_m)
+                    views.append({"id": f"{face.id}_r{j}c{i}", "frame": "d415_optical", "pos": pos, "rot": rot,
+                                  "sensors": ["d415", "lrf"]})
+        return views
+
+    def on_kick(self) -> None:
+        if not self.started:
+            self.started = True
+            self._next()
+
+    def _next(self) -> None:
+        self.index += 1
+        if self.index >= len(self.views):
+            detail = f"{len(self.views) - len(self.failed)}/{len(self.views)} views captured"
+            if self.failed:
+                detail += f"; failed: {', '.join(self.failed)}"
+            self.log(f"sweep finished: {detail}")
+            self.done(detail)
+            return
+        v = self.views[self.index]
+        self.publish("goal", MoveGoal(goal_id=v["id"], frame=v["frame"], position_m=tuple(v["pos"].tolist()),
+                                      orientation_xyzw=_xyzw(v["rot"]), speed_scale=self.config.speed_scale))
+
+    def on_result(self, msg: MoveResult) -> None:
+        if self.index < 0 or self.index >= len(self.views) or msg.goal_id != self.views[self.index]["id"]:
+            return
+        if not msg.ok:
+            self.failed.append(f"{msg.goal_id} ({msg.status})")
+            return self._next()
+        v = self.views[self.index]
+        self.waiting = set(v["sensors"])
+        self.publish("capture", CaptureRequest(capture_id=v["id"], sensors=v["sensors"]))
+
+    def on_captures(self, msg: CaptureInfo) -> None:
+        if self.index < len(self.views) and msg.capture_id == self.views[self.index]["id"]:
+            self.waiting.discard(msg.sensor)
+            if not self.waiting:
+                self._next()

@@ -1,0 +1,52 @@
+"""The README's pictures: the mockup and the robot rendered from the sim, and one inspection frame.
+
+    .venv/bin/python scripts/readme_pictures.py [RUN_FOLDER]   # frame from a sweep recording if given
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO))
+
+from components.arm.kinematics import Kinematics  # noqa: E402
+from components.scene.generator import generate  # noqa: E402
+from components.sim.pictures import Snapshot  # noqa: E402
+from components.sweep.node import look_at_face  # noqa: E402
+from runtime.mission import DEFAULT_MISSION, parse_mission  # noqa: E402
+
+OUT = REPO / "docs" / "images"
+
+
+def main() -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    mission = parse_mission(DEFAULT_MISSION.read_text(), str(DEFAULT_MISSION))
+    scene = generate(mission.scene, mission.seed)
+    kin = Kinematics()
+    import pinocchio as pin
+
+    face = scene.face("wall_a")
+    pos, rot = look_at_face(face, 0.9, 1.1, 0.5)
+    q = kin.ik(pin.SE3(rot, pos), "d415_optical", rng=np.random.default_rng(0)).q
+    snap = Snapshot(scene, Path("/tmp/qam-readme"))
+    snap.pose_robot(q)
+    overview = snap.render(eye=(0.4, -2.6, 2.6), target=(2.9, 1.0, 0.9))
+    cv2.imwrite(str(OUT / "sim_overview.png"), cv2.cvtColor(overview, cv2.COLOR_RGB2BGR))
+    snap.close()
+    if len(sys.argv) > 1:
+        from runtime.recording import Recording
+        from schemas.sensors import RawImage
+
+        with Recording(Path(sys.argv[1])) as rec:
+            frames = [RawImage.codec().decode(m.data) for m in rec.messages(topics=["sim/d415_color"])]
+        frame = frames[len(frames) // 2].to_numpy()
+        cv2.imwrite(str(OUT / "inspection_frame.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()
