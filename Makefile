@@ -30,7 +30,9 @@ test: bootstrap
 bench: bootstrap
 	$(PY) bench/codecs.py
 	$(PY) bench/bus.py
-	$(PY) bench/recorder.py
+	$(PY) bench/recorder.py --seconds 60
+	$(PY) bench/sim.py
+	$(PY) bench/summary.py
 
 clean-recordings:
 	rm -rf recordings/*-*/ recordings/latest

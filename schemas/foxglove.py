@@ -121,8 +121,8 @@ class ProtoCodec:
         self._schema = _file_set(self._file)
         self.bulk_field: str | None = getattr(cls, "proto_bulk_field", None)
         if self.bulk_field:
-            number = self.pb_class.DESCRIPTOR.fields_by_name[self.bulk_field].number
-            self._bulk_tag = _varint((number << 3) | 2)
+            self._bulk_number = self.pb_class.DESCRIPTOR.fields_by_name[self.bulk_field].number
+            self._bulk_tag = _varint((self._bulk_number << 3) | 2)
 
     def schema_name(self) -> str:
         return self.type_name
@@ -154,12 +154,69 @@ class ProtoCodec:
         return Header(stamp_ns=qh.stamp_ns, seq=qh.seq, frame_id=qh.frame_id, source=qh.source,
                       incarnation=qh.incarnation, reply_to=qh.reply_to)
 
+    def _split(self, data: bytes) -> tuple[bytes, bytes | None]:
+        """(the message without its bulk field, the bulk bytes): one copy of the bulk, none through upb."""
+        if not self.bulk_field:
+            return data, None
+        span = _find_field(data, self._bulk_number)
+        if span is None:
+            return data, None
+        tag_start, start, end = span
+        head = data[:tag_start] if end == len(data) else data[:tag_start] + data[end:]
+        return head, data[start:end]
+
     def decode(self, data: bytes) -> "Message":
-        pb = self._parse(data)
-        return self.cls.from_proto(pb, self._header(pb))
+        head, bulk = self._split(data)
+        pb = self._parse(head)
+        if bulk is None:
+            return self.cls.from_proto(pb, self._header(pb))
+        return self.cls.from_proto(pb, self._header(pb), bulk=bulk)
 
     def decode_header(self, data: bytes) -> Header:
-        return self._header(self._parse(data))
+        return self._header(self._parse(self._split(data)[0]))
+
+
+def _read_varint(data: bytes, pos: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if pos >= len(data):
+            raise ValueError("truncated protobuf varint")
+        b = data[pos]
+        pos += 1
+        value |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return value, pos
+        shift += 7
+
+
+def _find_field(data: bytes, number: int) -> tuple[int, int, int] | None:
+    """Where top-level length-delimited field ``number`` is: (tag start, value start, value end).
+
+    Walks the wire format field by field (a handful for the messages concerned), so a many-MB
+    ``data`` field is located without being parsed. The last occurrence wins, as in protobuf.
+    """
+    pos, found = 0, None
+    n = len(data)
+    while pos < n:
+        tag_start = pos
+        tag, pos = _read_varint(data, pos)
+        wire = tag & 7
+        if wire == 0:
+            _, pos = _read_varint(data, pos)
+        elif wire == 1:
+            pos += 8
+        elif wire == 5:
+            pos += 4
+        elif wire == 2:
+            length, pos = _read_varint(data, pos)
+            if (tag >> 3) == number:
+                found = (tag_start, pos, pos + length)
+            pos += length
+        else:
+            raise ValueError(f"unsupported protobuf wire type {wire}")
+        if pos > n:
+            raise ValueError("truncated protobuf message")
+    return found
 
 
 def _varint(value: int) -> bytes:

@@ -71,9 +71,9 @@ class RawImage(_Proto):
         # ``data`` is appended by ProtoCodec (bulk_field): copying it into protobuf costs ~1 ms/MB
 
     @classmethod
-    def from_proto(cls, pb, header: Header) -> "RawImage":
+    def from_proto(cls, pb, header: Header, bulk: bytes | None = None) -> "RawImage":
         return cls(header=header, width=pb.width, height=pb.height, encoding=pb.encoding,
-                   step=pb.step, data=pb.data)
+                   step=pb.step, data=pb.data if bulk is None else bulk)
 
 
 class Vector3(BaseModel):
@@ -187,11 +187,11 @@ class PointCloud(_Proto):
         # ``data`` is appended by ProtoCodec (bulk_field)
 
     @classmethod
-    def from_proto(cls, pb, header: Header) -> "PointCloud":
+    def from_proto(cls, pb, header: Header, bulk: bytes | None = None) -> "PointCloud":
         fields = [PackedField(name=f.name, offset=f.offset, type=_FIELD_DTYPES.get(f.type, "unknown"))
                   for f in pb.fields]
         return cls(header=header, pose=_pose_from_proto(pb.pose), point_stride=pb.point_stride,
-                   fields=fields, data=pb.data)
+                   fields=fields, data=pb.data if bulk is None else bulk)
 
 
 class FrameTransform(BaseModel):

@@ -43,7 +43,8 @@ def main() -> None:
 
         with Recording(Path(sys.argv[1])) as rec:
             frames = [RawImage.codec().decode(m.data) for m in rec.messages(topics=["sim/d415_color"])]
-        frame = frames[len(frames) // 2].to_numpy()
+        # the most telling frame: the one with the most going on in it (defects, screws, edges)
+        frame = max((f.to_numpy() for f in frames), key=lambda a: float(a.std()))
         cv2.imwrite(str(OUT / "inspection_frame.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     print(f"wrote {OUT}")
 

@@ -97,3 +97,19 @@ def test_arm_controller_replays_identically(arm_run):
     n = proc.stdout.split("messages identical")[0].split()[-1]
     done, total = n.split("/")
     assert done == total and int(total) >= 4
+
+
+def test_view_shows_the_robot_the_scene_and_the_frames(arm_run, tmp_path):
+    import subprocess
+
+    from conftest import REPO
+
+    rrd = tmp_path / "arm.rrd"
+    proc = qam("view", str(arm_run), "--save", str(rrd), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    rerun = str(REPO / ".venv" / "bin" / "rerun")
+    assert subprocess.run([rerun, "rrd", "verify", str(rrd)], capture_output=True, timeout=120).returncode == 0
+    printed = subprocess.run([rerun, "rrd", "print", str(rrd)], capture_output=True, text=True, timeout=120)
+    text = printed.stdout + printed.stderr
+    for path in ("/world/scene/wall_a", "/world/carriage/base_link/link_1", "bones"):
+        assert path in text, path

@@ -150,7 +150,8 @@ def place_anomalies(spec: SceneSpec, faces: list[Face], screws: list[Screw]) -> 
             heading = rng.uniform(0, 2 * np.pi)
             pts, step = [(s, t)], 0.01
             for _ in range(int(length / step)):
-                heading += rng.normal(0, 0.35)
+                # mostly straight with jagged kinks, as cracks run in gypsum
+                heading += rng.normal(0, 0.08) + (rng.normal(0, 0.6) if rng.random() < 0.08 else 0.0)
                 s, t = s + step * np.cos(heading), t + step * np.sin(heading)
                 pts.append((float(s), float(t)))
             ps = np.array(pts)

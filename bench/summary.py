@@ -1,0 +1,77 @@
+"""Markdown tables of the results in bench/results/*.json, for the README.
+
+    .venv/bin/python bench/summary.py
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def _load(name: str) -> dict | None:
+    p = RESULTS / f"{name}.json"
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def bus(d: dict) -> list[str]:
+    out = ["**Bus** (`bench/bus.py`, closed-loop round trip between two processes, p50 / p99 ms):", "",
+           "| payload | raw zenoh | raw zenoh + handler thread | qam | qam + recorder | dora-rs 1.1 | qam / raw | qam / dora |",
+           "|---|---|---|---|---|---|---|---|"]
+    for name, row in d["payloads"].items():
+        def cell(k):
+            r = row.get(k, {})
+            return f"{r['p50_ms']:.2f} / {r['p99_ms']:.2f}" if "p50_ms" in r else "–"
+        ratios = row["ratios"]
+        out.append(f"| {name} | {cell('raw_zenoh')} | {cell('raw_zenoh_threaded')} | {cell('qam')} | {cell('qam_recording')} "
+                   f"| {cell('dora')} | {ratios['qam_p50_over_raw']:.2f} | {ratios.get('qam_p50_over_dora', float('nan')):.2f} |")
+    return out
+
+
+def codecs(d: dict) -> list[str]:
+    out = ["**Codecs** (`bench/codecs.py`, median ms per encode / decode, qam's allocator settings):", "",
+           "| payload | protobuf (qam, bulk appended) | protobuf (stock) | JSON + base64 | JSON bytes / protobuf bytes |",
+           "|---|---|---|---|---|"]
+    for name, row in d["results"]["qam_allocator"].items():
+        if "protobuf_qam" not in row:
+            continue
+        c = lambda k: f"{row[k]['encode_ms']:.2f} / {row[k]['decode_ms']:.2f}"  # noqa: E731
+        out.append(f"| {name} | {c('protobuf_qam')} | {c('protobuf_stock')} | {c('json_base64')} "
+                   f"| {row['json_base64']['bytes'] / row['protobuf_qam']['bytes']:.2f} |")
+    return out
+
+
+def recorder(d: dict) -> list[str]:
+    out = [f"**Recorder** (`bench/recorder.py`, {d.get('sim_seconds', '?')} s of 30 Hz 1280x720 RGB + depth + 100 Hz joints):", "",
+           "| compression | MB/s (sim) | drops | real-time factor | recorder CPU (% of a core) | extra CPU of the run | file |",
+           "|---|---|---|---|---|---|---|"]
+    for name, r in d["rows"].items():
+        if not r.get("recorder_enabled"):
+            continue
+        out.append(f"| {r['compression']} | {r.get('mb_per_s_sim', float('nan')):.1f} | {r.get('drops_total', '?')} "
+                   f"| {r.get('achieved_real_time_factor', float('nan')):.3f} | {r.get('recorder_cpu_pct_of_core', float('nan')):.0f} "
+                   f"| {r.get('run_cpu_s_over_recorder_off', float('nan')):.1f} s | {r.get('file_bytes', 0) / 1e6:.0f} MB |")
+    return out
+
+
+def sim(d: dict) -> list[str]:
+    out = ["**Simulator** (`bench/sim.py`, median):", "", "| what | ms | per second |", "|---|---|---|"]
+    for group in ("sensors", "renderer_640x480", "planning"):
+        for name, r in d[group].items():
+            if isinstance(r, dict):
+                out.append(f"| {group}: {name} | {r['median_ms']:.2f} | {r['per_s']:.1f} |")
+    return out
+
+
+def main() -> None:
+    parts = []
+    for name, fn in (("bus", bus), ("codecs", codecs), ("recorder", recorder), ("sim", sim)):
+        d = _load(name)
+        if d is not None:
+            parts.append("\n".join(fn(d)))
+    print("\n\n".join(parts))
+
+
+if __name__ == "__main__":
+    main()
