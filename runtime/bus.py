@@ -116,11 +116,13 @@ class Bus:
     def subscribe(self, topic_expr: str, callback: Callable[[RawMessage], None]) -> None:
         """``topic_expr`` may use zenoh wildcards (``**``). Callbacks run on zenoh threads."""
         ns = self.namespace
+        fixed = None if ("*" in topic_expr or "$" in topic_expr) else topic_expr  # no wildcard: topic known
 
         def on_sample(sample: zenoh.Sample) -> None:
             att = sample.attachment
             env = Envelope.unpack(att.to_bytes()) if att is not None else None
-            callback(RawMessage(topic_of(ns, str(sample.key_expr)), env, sample.payload.to_bytes()))
+            topic = fixed if fixed is not None else topic_of(ns, str(sample.key_expr))
+            callback(RawMessage(topic, env, sample.payload.to_bytes()))
 
         self._subscribers.append(self.session.declare_subscriber(key_for(ns, topic_expr), on_sample))
 

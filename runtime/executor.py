@@ -165,8 +165,9 @@ class Executor:
         self._seq[topic] = seq + 1
         h = msg.header
         stamp = h.stamp_ns or self.now_ns
-        msg.header = Header(stamp_ns=stamp, seq=seq, frame_id=h.frame_id, source=self.spec.name,
-                            incarnation=self.incarnation, reply_to=h.reply_to)
+        # values the executor itself produces: no need to validate them again (hot path)
+        msg.header = Header.model_construct(stamp_ns=int(stamp), seq=seq, frame_id=h.frame_id, source=self.spec.name,
+                                            incarnation=self.incarnation, reply_to=h.reply_to)
         payload = type(msg).codec().encode(msg)
         self.sink.trace(("out", port, "", self.incarnation, seq))
         self.sink.publish(topic, payload, Envelope(seq, stamp, self.incarnation, self.spec.name))

@@ -1,9 +1,13 @@
 """A node's OS process when live: ``python -m runtime.live --run-dir D --node NAME ...``.
 
-zenoh callbacks only enqueue; one thread (this one) runs every handler, so a node never needs
-locks. Sources step at their rate scaled by the mission's real-time factor, once the supervisor
-says ``start``. The consumption trace is published in batches (and always before exiting), so
-``qam replay --verify`` can feed a fresh process the same events in the same order.
+Handlers run one at a time: an input is handled right on the zenoh callback thread that
+delivered it, under the node's lock (no hand-off to another thread: that wake-up was most of the
+bus latency, see bench/bus.py); steps and timers take the same lock on the main thread. So a
+component never needs locks of its own, and a slow handler holds up its own input's delivery,
+which is the back-pressure BLOCK wants. Sources step at their rate scaled by the mission's
+real-time factor, once the supervisor says ``start``. The consumption trace records the order in
+which the lock was won and is published in batches (and always before exiting), so ``qam replay
+--verify`` can feed a fresh process the same events in the same order.
 """
 from __future__ import annotations
 
@@ -17,7 +21,6 @@ from pathlib import Path
 
 from runtime.bus import Bus, Envelope, RawMessage, peer_config
 from runtime.executor import Executor, describe_exception
-from runtime.inbox import Empty, Inbox
 from runtime.mission import load_component, parse_mission
 from schemas.header import Header
 from schemas.message import Message
@@ -133,13 +136,31 @@ class LiveRunner:
         self.incarnation = incarnation
         self.started = threading.Event()
         self.stopping = threading.Event()
-        self.queue: Inbox[RawMessage] = Inbox(self.spec.queue_size, self.stopping)
+        self.lock = threading.Lock()  # one handler at a time
+        self.waiting = 0  # inputs queued on the lock (the heartbeat's queue depth)
+        self._count_lock = threading.Lock()
+        self.accepting = True  # cleared once drained: later inputs are not ours to handle
+        self.last_input = time.monotonic()
+        self.failure: BaseException | None = None
         self.recorded: dict[str, int] | None = None  # the recorder's written counts, from its heartbeats
         self.executor: Executor | None = None
 
     # zenoh threads ------------------------------------------------------------------------
-    def _enqueue(self, raw: RawMessage) -> None:
-        self.queue.put(raw)  # a full inbox blocks the publisher (BLOCK)
+    def _on_input(self, raw: RawMessage) -> None:
+        with self._count_lock:
+            self.waiting += 1
+            self.last_input = time.monotonic()
+        with self.lock:
+            with self._count_lock:
+                self.waiting -= 1
+            if not self.accepting or self.failure is not None:
+                return
+            try:
+                self.executor.handle(raw)
+                self.sink.flush_trace()
+            except BaseException as exc:  # the node failed: the main thread reports it
+                self.failure = exc
+                self.stopping.set()
 
     def _on_control(self, raw: RawMessage) -> None:
         try:
@@ -179,7 +200,7 @@ class LiveRunner:
             missing = {t: n - have.get(t, 0) for t, n in sent.items() if have.get(t, 0) < n}
             if not missing:
                 return
-            total = sum(have.values())
+            total = sum(have.get(t, 0) for t in sent)  # progress on our topics, not its own heartbeats
             if total != last_total:
                 last_total, last_progress = total, time.monotonic()
             time.sleep(0.05)
@@ -196,7 +217,7 @@ class LiveRunner:
                 self.sink.internal(f"_heartbeat/{self.spec.name}", Heartbeat(
                     node=self.spec.name, incarnation=self.incarnation, pid=os.getpid(),
                     received=dict(ex.received), dropped=dict(ex.dropped), published=dict(ex.published),
-                    queue_depth=self.queue.qsize(), sim_time_ns=ex.now_ns))
+                    queue_depth=self.waiting, sim_time_ns=ex.now_ns))
             except Exception as exc:  # one bad beat must not silence the node for good
                 if self.stopping.is_set():
                     return
@@ -222,7 +243,7 @@ class LiveRunner:
         self.executor = ex
         self.sink.declare(ex.output_topics.values())
         for topic in ex.input_topics:
-            self.bus.subscribe(topic, self._enqueue)
+            self.bus.subscribe(topic, self._on_input)
         for client, target in self.spec.calls.items():
             _, reply_model = cls.clients[client]
             codec = reply_model.codec()
@@ -233,11 +254,16 @@ class LiveRunner:
         self.sink.lifecycle("ready")
         try:
             self._loop(ex)
-            self._drain(ex)
-            ex.teardown()
+            self._drain()
+            if self.failure is not None:
+                raise self.failure
+            with self.lock:
+                ex.teardown()
         except Exception as exc:
-            self.sink.trace(("fail", type(exc).__name__, "", self.incarnation, 0))
-            return self._fail(describe_exception(exc))
+            with self.lock:
+                self.accepting = False
+                self.sink.trace(("fail", type(exc).__name__, "", self.incarnation, 0))
+                return self._fail(describe_exception(exc))
         self.sink.flush_trace(final=True)
         self.sink.lifecycle("stopped", exit_code=0)
         self._await_recorded(ex)
@@ -249,33 +275,36 @@ class LiveRunner:
         period = (1.0 / (rate * rtf)) if (rate and rtf) else 0.0
         step_index, next_step = 0, None
         while not self.stopping.is_set():
-            timeout = 0.05
-            if rate and self.started.is_set():
-                now = time.monotonic()
-                if next_step is None:
-                    next_step = now
-                timeout = max(0.0, next_step - now)
-            try:
-                raw = self.queue.get(timeout=timeout)
-                ex.handle(raw)
-            except Empty:
-                pass
-            if rate and self.started.is_set() and next_step is not None and time.monotonic() >= next_step:
+            if not (rate and self.started.is_set()):
+                self.stopping.wait(0.05)
+                with self.lock:
+                    self.sink.flush_trace()
+                continue
+            now = time.monotonic()
+            if next_step is None:
+                next_step = now
+            if now < next_step:
+                self.stopping.wait(next_step - now)
+                continue
+            with self.lock:
+                if self.failure is not None:
+                    return
                 ex.step(step_index)
-                step_index += 1
-                next_step += period
-                if period and time.monotonic() - next_step > 1.0:
-                    next_step = time.monotonic()  # fell far behind: don't burst to catch up
-            self.sink.flush_trace()
+                self.sink.flush_trace()
+            step_index += 1
+            next_step += period
+            if period and time.monotonic() - next_step > 1.0:
+                next_step = time.monotonic()  # fell far behind: don't burst to catch up
 
-    def _drain(self, ex: Executor) -> None:
-        """Stopping: handle what is already queued (upstream nodes were stopped first)."""
+    def _drain(self) -> None:
+        """Stopping: keep handling inputs until they stop coming (upstream nodes were stopped first)."""
         deadline = time.monotonic() + DRAIN_MAX_S
-        while time.monotonic() < deadline:
-            try:
-                ex.handle(self.queue.get(timeout=DRAIN_QUIET_S))
-            except Empty:
-                return
+        while time.monotonic() < deadline and self.failure is None:
+            if time.monotonic() - self.last_input >= DRAIN_QUIET_S and self.waiting == 0:
+                break
+            time.sleep(0.02)
+        with self.lock:
+            self.accepting = False
 
     def _fail(self, detail: str) -> int:
         print(f"node {self.spec.name!r} failed: {detail}", file=sys.stderr, flush=True)

@@ -11,6 +11,7 @@ import ctypes
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -84,6 +85,7 @@ class Supervisor:
         self.mission, self.run_dir, self.namespace = mission, run_dir, namespace
         self.host = host
         self.primary = not join
+        self._primary_seen = time.monotonic()
         self.join = join or []
         self.console = console or Console()
         self.rerun = rerun
@@ -100,8 +102,10 @@ class Supervisor:
         self.signal_count = 0
         self.events: collections.deque = collections.deque()
         self.lock = threading.Lock()
-        self.listen = resolve_endpoints(mission.bus.listen) if self.primary else []
-        self.node_connect = (self.listen[:1] or self.join) + list(mission.bus.connect)
+        # a joining launcher runs its own loopback router, linked to the primary: its nodes talk to it
+        # (so supervision stays local) and it routes everything else to and from the primary
+        self.listen = resolve_endpoints(mission.bus.listen if self.primary else ["tcp/127.0.0.1:0"])
+        self.node_connect = self.listen[:1] + list(mission.bus.connect)
 
     def _launched_anywhere(self, name: str) -> bool:
         return self.only is None or name in self.only
@@ -110,10 +114,27 @@ class Supervisor:
         return spec.host == self.host and self._launched_anywhere(spec.name)
 
     # --- bus -------------------------------------------------------------------------------
+    def _check_primary_reachable(self, patience_s: float | None = None) -> None:
+        """A joining launcher without its primary would wait forever: fail instead."""
+        deadline = time.monotonic() + (self.mission.ready_timeout_s if patience_s is None else patience_s)
+        for ep in self.join:
+            proto, addr = ep.split("/", 1)
+            if proto not in ("tcp", "tls", "quic", "udp"):
+                continue
+            host, port = addr.rsplit(":", 1)
+            while True:
+                try:
+                    socket.create_connection((host.strip("[]"), int(port)), timeout=1.0).close()
+                    break
+                except OSError as exc:
+                    if time.monotonic() > deadline:
+                        raise _Abort(f"cannot reach the primary launcher at {ep} ({exc.strerror or exc}); "
+                                     f"start it first: qam run MISSION --namespace NS") from None
+                    time.sleep(0.2)
+
     def _open_bus(self) -> None:
         connect = list(self.mission.bus.connect) + self.join
-        listen = self.listen if self.primary else ["tcp/127.0.0.1:0"]
-        self.bus = Bus.open(router_config(listen, connect, self.mission.bus.shared_memory), self.namespace)
+        self.bus = Bus.open(router_config(self.listen, connect, self.mission.bus.shared_memory), self.namespace)
         self.bus.subscribe("_lifecycle/*", self._on_lifecycle)
         self.bus.subscribe("_heartbeat/*", self._on_heartbeat)
         self.bus.subscribe("_log/*", self._on_log)
@@ -300,6 +321,15 @@ class Supervisor:
             return "failure"
         if self.stop_reason:
             return self.stop_reason
+        if not self.primary:
+            # zenoh's own view: is our router still linked to another router (the primary's)?
+            now = time.monotonic()
+            if list(self.bus.session.info.routers_zid()):
+                self._primary_seen = now
+            elif now - self._primary_seen > self.mission.heartbeat_timeout_s:
+                self.failure = (f"lost the primary launcher at {', '.join(self.join)} "
+                                f"(no link for {self.mission.heartbeat_timeout_s:g} s)")
+                return "failure"
         ends = set(self.mission.stop_when) | ({self.mission.clock.provider if self.mission.clock.provider != "builtin" else "clock"}
                                               if self.mission.duration_s else set())
         finished = ends & set(self.done)
@@ -367,6 +397,8 @@ class Supervisor:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         started = time.monotonic()
         try:
+            if not self.primary:
+                self._check_primary_reachable()
             self._open_bus()
             if self.primary and self.mission.recorder.enabled:
                 self.children["recorder"] = Child("recorder", None)

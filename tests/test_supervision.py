@@ -52,7 +52,8 @@ def test_on_failure_restarts_and_the_mission_completes(tmp_path):
 
 
 def test_restarts_exhausted_abort_with_the_nodes_last_error(tmp_path):
-    proc, out = run_mission(tmp_path, _mission("on-failure", False))
+    # long enough in sim time for three incarnations to start and fail, even on a loaded machine
+    proc, out = run_mission(tmp_path, _mission("on-failure", False).replace("duration_s: 3", "duration_s: 30"))
     text = " ".join(proc.stderr.split())
     assert proc.returncode == 1, text
     assert "mission 'crashing' aborted: node 'crasher' failed after 2 restart(s) (exit code 1): " \
