@@ -1,7 +1,8 @@
-"""The hand-off between zenoh's callback threads and a process's single handler thread.
+"""A bounded hand-off between zenoh's callback threads and one consumer thread (the recorder's writer).
 
 ``queue.SimpleQueue`` is implemented in C and wakes its consumer about 25 µs sooner per message
-than ``queue.Queue`` (measured by ``bench/bus.py``'s probes), but it has no bound. The bound is
+than ``queue.Queue`` (a two-process ping-pong measured here: 0.23 vs 0.28 ms round trip), but
+it has no bound. The bound is
 what turns a slow consumer into back-pressure on the publisher (zenoh BLOCK): when the inbox is
 full, the producing callback waits here, zenoh's queue fills, and the publisher blocks instead of
 anyone dropping. The wait is a short sleep loop because it only happens when the consumer is

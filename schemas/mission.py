@@ -35,7 +35,6 @@ class NodeSpec(_Strict):
     restart: RestartPolicy = Field(default_factory=RestartPolicy)
     host: str = Field("local", description="which launcher starts it (qam run --host NAME)")
     connect: list[str] = Field(default_factory=list, description="zenoh endpoints this node connects to instead of the launcher's")
-    queue_size: int = Field(256, ge=1, description="input events buffered before publishers are blocked")
 
     @field_validator("inputs", "calls")
     @classmethod

@@ -43,8 +43,11 @@ def main() -> None:
 
         with Recording(Path(sys.argv[1])) as rec:
             frames = [RawImage.codec().decode(m.data) for m in rec.messages(topics=["sim/d415_color"])]
-        # the most telling frame: the one with the most going on in it (defects, screws, edges)
-        frame = max((f.to_numpy() for f in frames), key=lambda a: float(a.std()))
+        # the most telling frame: the most edges (cracks, stains and screws have many, a shadow few)
+        def edges(a):
+            return int((cv2.Canny(cv2.GaussianBlur(cv2.cvtColor(a, cv2.COLOR_RGB2GRAY), (5, 5), 0), 30, 90) > 0).sum())
+
+        frame = max((f.to_numpy() for f in frames), key=edges)
         cv2.imwrite(str(OUT / "inspection_frame.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
     print(f"wrote {OUT}")
 
