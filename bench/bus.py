@@ -59,7 +59,7 @@ def _same_allocator_for_everyone() -> None:
     raw zenoh's ping side) the same, so the comparison is of the buses and not of glibc settings."""
     import os
 
-    from runtime.supervisor import ALLOCATOR_ENV
+    from runtime.processes import ALLOCATOR_ENV
 
     if any(os.environ.get(k) != v for k, v in ALLOCATOR_ENV.items()):
         os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **ALLOCATOR_ENV})

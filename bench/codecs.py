@@ -132,7 +132,7 @@ def main() -> None:
     if a.child:
         print(json.dumps(measure(a.repeat)))
         return
-    from runtime.supervisor import ALLOCATOR_ENV
+    from runtime.processes import ALLOCATOR_ENV
 
     results = {"glibc_default": _child(a.repeat, {}), "qam_allocator": _child(a.repeat, ALLOCATOR_ENV)}
     summary = {}

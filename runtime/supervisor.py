@@ -1,81 +1,31 @@
 """``qam run``: start every node as a process, supervise it, stop everything cleanly.
 
 Order of a run: router → recorder (ready) → nodes (all ready) → ``start`` → supervise → stop in
-data-flow order (sources first, each node drains its queue) → recorder finishes the file.
-Children get SIGKILL if this process dies (PR_SET_PDEATHSIG), so no run leaves orphans.
+data-flow order (sources first, each node handles what is still arriving and waits until the
+recorder has written its last messages) → recorder finishes the file. How children are started
+(environment, no orphans) is ``runtime.processes``.
 """
 from __future__ import annotations
 
 import collections
-import ctypes
 import json
-import os
 import signal
 import socket
 import subprocess
-import sys
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from runtime.bus import Bus, Envelope, RawMessage, resolve_endpoints, router_config
 from runtime.console import Console
+from runtime.processes import Child, spawn, stop_layers
 from runtime.executor import clock_topic
-from runtime.mission import load_component
 from schemas.header import Header
 from schemas.mission import Mission, NodeSpec
-from schemas.std import Clock, Control, Heartbeat, Lifecycle, Log
+from schemas.std import Control, Heartbeat, Lifecycle, Log
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 STOP_GRACE_S = 8.0
 RECORDER_GRACE_S = 30.0
-_PR_SET_PDEATHSIG = 1
-
-
-def _die_with_parent() -> None:
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
-    except OSError:
-        pass
-
-
-# glibc serves blocks above 128 KiB with a fresh mmap and unmaps them on free, so every camera
-# frame page-faults its way in again (~0.6 ms per MB, 10x a memcpy; bench/codecs.py). Frames up
-# to 32 MiB (glibc's ceiling for this knob) come from the reused heap instead.
-ALLOCATOR_ENV = {"MALLOC_MMAP_THRESHOLD_": "33554432", "MALLOC_TRIM_THRESHOLD_": "268435456",
-                 "MALLOC_ARENA_MAX": "1"}  # one arena: zenoh threads allocate, the handler thread frees
-
-
-def child_env() -> dict[str, str]:
-    env = dict(os.environ)
-    env["PYTHONHASHSEED"] = "0"  # str hashes (set order) must not differ between runs
-    env["PYTHONUNBUFFERED"] = "1"
-    env.update(ALLOCATOR_ENV)
-    env["PYTHONPATH"] = os.pathsep.join([os.getcwd(), str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    return env
-
-
-def spawn(args: list[str]) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, *args], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            stdin=subprocess.DEVNULL, env=child_env(), start_new_session=True,
-                            preexec_fn=_die_with_parent, cwd=os.getcwd())
-
-
-@dataclass
-class Child:
-    name: str
-    spec: NodeSpec | None
-    proc: subprocess.Popen | None = None
-    incarnation: int = 0
-    restarts: int = 0
-    state: str = "starting"
-    ready: bool = False
-    last_error: str = ""
-    last_heartbeat: float = 0.0
-    restart_at: float | None = None
-    output: collections.deque = field(default_factory=lambda: collections.deque(maxlen=40))
-    stdout_lines: list = field(default_factory=list)
 
 
 class Supervisor:
@@ -340,27 +290,7 @@ class Supervisor:
         return None
 
     def _stop_order(self) -> list[list[str]]:
-        """Layers in data-flow order (producers first; service callers before servers)."""
-        names = [n.name for n in self.mission.nodes if n.name in self.children]
-        deps: dict[str, set[str]] = {n: set() for n in names}
-        for n in self.mission.nodes:
-            if n.name not in deps:
-                continue
-            for ref in n.inputs.values():
-                src = ref.split("/")[0]
-                if src in deps and src != n.name:
-                    deps[n.name].add(src)
-            for ref in n.calls.values():
-                srv = ref.split("/")[0]
-                if srv in deps and srv != n.name:
-                    deps[srv].add(n.name)
-        layers, left = [], dict(deps)
-        while left:
-            layer = [n for n, d in left.items() if not (d & set(left))] or [next(iter(left))]
-            layers.append(layer)
-            for n in layer:
-                left.pop(n)
-        return layers
+        return stop_layers(self.mission, [n.name for n in self.mission.nodes if n.name in self.children])
 
     def _stop_children(self, names: list[str], grace: float) -> None:
         for n in names:

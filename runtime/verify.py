@@ -15,7 +15,7 @@ import subprocess
 import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from runtime.bus import Envelope, RawMessage
@@ -217,7 +217,7 @@ def verify_node(path: Path, node: str) -> NodeResult:
 
 
 def verify_recording(path: str | Path, nodes: list[str] | None, console: Console, jobs: int = 2) -> int:
-    from runtime.supervisor import child_env
+    from runtime.processes import child_env
 
     path = resolve_recording(path)
     with Recording(path) as rec:

@@ -3,7 +3,6 @@ import json
 import subprocess
 import threading
 import time
-from pathlib import Path
 
 import pytest
 
@@ -133,7 +132,6 @@ def test_malformed_payload_is_dropped_counted_and_logged(tmp_path, free_port):
 def test_replay_publishes_recording_onto_the_bus(demo_run, free_port):
     ep = f"tcp/127.0.0.1:{free_port}"
     got: dict[str, list] = {}
-    done = threading.Event()
     with Bus.open(router_config([ep]), "rp") as bus:
         def on_msg(raw):
             got.setdefault(raw.topic, []).append((raw.envelope, raw.payload))

@@ -25,6 +25,7 @@ def _goals():
         {"goal_id": "far_away", "frame": "tool0", "position_m": [3.0, 4.6, 1.0], "orientation_xyzw": [0, 0, 0, 1]},
         {"goal_id": "into_wall", "frame": "d415_optical", "position_m": inside_wall.tolist(),
          "orientation_xyzw": _xyzw(rot_w)},
+        {"goal_id": "too_slow", "joints": [1.5, 1.5708, 0.2, -0.2, 0.0, 0.4, 0.0], "timeout_s": 0.4},
         {"goal_id": "home", "joints": [0.5, 1.5708, 0.2, -0.2, 0.0, 0.4, 0.0]},
     ]
 
@@ -63,12 +64,13 @@ def arm_run(tmp_path_factory):
 
 def test_goals_are_reached_or_fail_with_their_reason(arm_run):
     results = {r["goal_id"]: r for r in messages(arm_run, "arm/result")}
-    assert [r for r in results] == ["view", "far_away", "into_wall", "home"]
+    assert [r for r in results] == ["view", "far_away", "into_wall", "too_slow", "home"]
     assert results["view"]["status"] == "reached"
     assert results["view"]["position_error_m"] < 1e-3
     assert results["far_away"]["status"] == "unreachable"
     assert results["into_wall"]["status"] in ("in_collision", "unreachable")
     assert results["into_wall"]["status"] == "in_collision", results["into_wall"]["detail"]
+    assert results["too_slow"]["status"] == "timeout" and "held" in results["too_slow"]["detail"]
     assert results["home"]["status"] == "reached"
 
 
@@ -77,7 +79,7 @@ def test_the_sim_executed_the_trajectory_in_sim_time(arm_run):
     stamps = np.array([s["header"]["stamp_ns"] for s in states])
     assert np.all(np.diff(stamps) == 10_000_000)  # 100 Hz of sim time, no gaps
     trajs = messages(arm_run, "arm/trajectory")
-    assert [t["goal_id"] for t in trajs] == ["view", "home"]
+    assert [t["goal_id"] for t in trajs] == ["view", "too_slow", "too_slow:hold", "home"]
     # when the 'view' result was sent, the D415 really was where the goal asked
     kin = Kinematics()
     result = next(r for r in messages(arm_run, "arm/result") if r["goal_id"] == "view")

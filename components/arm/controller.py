@@ -133,8 +133,12 @@ class ArmController(Node):
             return self._result(goal, "reached", q=q, perr=perr, rerr=rerr, duration=(t - a["start"]) / 1e9)
         if t >= a["deadline"]:
             self.active = None
+            # stop where the arm is: a hold trajectory replaces what the sim is still executing
+            self.publish("trajectory", JointTrajectory.from_arrays(goal.goal_id + ":hold", JOINTS, self.now(),
+                                                                   self.config.dt_s, [q, q], np.zeros((2, len(q)))))
             self._result(goal, "timeout", f"not at the goal {(t - a['start']) / 1e9:.2f} s after the start"
-                         f" ({perr * 1000:.2f} mm, {np.degrees(rerr):.3f} deg off)", q=q, perr=perr, rerr=rerr)
+                         f" ({perr * 1000:.2f} mm, {np.degrees(rerr):.3f} deg off); arm held where it was",
+                         q=q, perr=perr, rerr=rerr)
 
     def _errors(self, goal: MoveGoal, q: np.ndarray, q_goal: np.ndarray) -> tuple[float, float]:
         reached = self.kin.fk(q, goal.frame)

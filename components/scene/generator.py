@@ -10,7 +10,6 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
 
 from components.scene import layout, mesh, texture, truth
 from components.scene.surfaces import Face, mockup_faces

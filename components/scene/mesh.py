@@ -118,7 +118,7 @@ def _rows(fmt: str, array: np.ndarray) -> str:
 def write_obj(scene: SceneMesh, directory: Path, stem: str = "scene") -> Path:
     """``<stem>.obj`` + ``<stem>.mtl`` + one PNG per textured material, in ``directory``."""
     directory.mkdir(parents=True, exist_ok=True)
-    mtl = [f"# qam scene materials\n"]
+    mtl = ["# qam scene materials\n"]
     for m in scene.materials.values():
         mtl.append(f"newmtl {m.name}\nKd {m.color[0]:.4f} {m.color[1]:.4f} {m.color[2]:.4f}\nKa 0 0 0\nKs 0 0 0\nillum 1\n")
         if m.texture is not None:
