@@ -18,6 +18,8 @@ EXPECTED = {
     "not_a_mapping.yaml": ["expected a mapping"],
     "public_listen.yaml": ["not on loopback", "allow_remote"],
     "duplicate_names.yaml": ["duplicate node name 'counter'"],
+    "bad_scene.yaml": ["scene.screws", "loose (5) + recessed (0) exceed count (3)", "scene.flatness.bulges",
+                       "scene.mockup.height_mm"],
 }
 
 
