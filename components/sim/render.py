@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import open3d as o3d
 
@@ -80,21 +81,23 @@ class Raycaster:
     def albedo(self, r: dict) -> np.ndarray:
         """Surface colour (0..1) at every hit: texture through the triangle's uvs, else flat colour."""
         shape = r["object"].shape
-        out = np.zeros((*shape, 3), np.float32)
-        for i, obj in enumerate(self.scene.objects):
-            sel = r["object"] == i
-            if not sel.any():
-                continue
+        out = np.zeros((shape[0] * shape[1], 3), np.float32)
+        flat = r["object"].reshape(-1)
+        present = np.nonzero(np.bincount(flat + 1, minlength=len(self.scene.objects) + 1)[1:])[0]
+        prim, bary = r["primitive"].reshape(-1), r["uv"].reshape(-1, 2)
+        for i in present:  # only the few objects in view, not a mask per scene object
+            sel = np.nonzero(flat == i)[0]
+            obj = self.scene.objects[i]
             mat = self.scene.materials[obj.material]
             if mat.texture is None or obj.uvs is None:
                 out[sel] = mat.color
                 continue
-            tri = obj.triangles[r["primitive"][sel]]
-            b = r["uv"][sel]
-            uv = ((1 - b[:, 0] - b[:, 1])[:, None] * obj.uvs[tri[:, 0]] + b[:, :1] * obj.uvs[tri[:, 1]]
-                  + b[:, 1:] * obj.uvs[tri[:, 2]])
+            tri = obj.triangles[prim[sel]]
+            w = bary[sel]
+            uv = ((1 - w[:, 0] - w[:, 1])[:, None] * obj.uvs[tri[:, 0]] + w[:, :1] * obj.uvs[tri[:, 1]]
+                  + w[:, 1:] * obj.uvs[tri[:, 2]])
             out[sel] = _bilinear(mat.texture, uv)
-        return out
+        return out.reshape(*shape, 3)
 
     def render(self, K: np.ndarray, width: int, height: int, rotation: np.ndarray, origin: np.ndarray,
                light: Light | None, with_color: bool = True) -> tuple[Hits, np.ndarray | None]:
@@ -118,16 +121,14 @@ class Raycaster:
 
 
 def _bilinear(texture: np.ndarray, uv: np.ndarray) -> np.ndarray:
-    """Sample an RGB uint8 texture at uv (v up, OBJ convention) -> float 0..1."""
+    """Sample an RGB uint8 texture at uv (v up, OBJ convention) -> float 0..1 (OpenCV's remap)."""
     h, w = texture.shape[:2]
-    x = np.clip(uv[:, 0] * w - 0.5, 0, w - 1)
-    y = np.clip((1 - uv[:, 1]) * h - 0.5, 0, h - 1)
-    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
-    x1, y1 = np.minimum(x0 + 1, w - 1), np.minimum(y0 + 1, h - 1)
-    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
-    def at(yy, xx):
-        return texture[yy, xx].astype(np.float32) * (1 / 255.0)
-
-    top = at(y0, x0) * (1 - fx) + at(y0, x1) * fx
-    bottom = at(y1, x0) * (1 - fx) + at(y1, x1) * fx
-    return top * (1 - fy) + bottom * fy
+    n = len(uv)
+    cols = 1024  # remap wants 2-D maps under 32767 per side: lay the samples out in rows
+    rows = max(1, -(-n // cols))
+    maps = np.zeros((2, rows * cols), np.float32)
+    maps[0, :n] = uv[:, 0] * w - 0.5
+    maps[1, :n] = (1 - uv[:, 1]) * h - 0.5
+    out = cv2.remap(texture, maps[0].reshape(rows, cols), maps[1].reshape(rows, cols),
+                    interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1, 3)[:n].astype(np.float32) * (1 / 255.0)
