@@ -3,8 +3,10 @@
 Open3D's ``RaycastingScene`` (Embree) finds, per pixel, the first triangle hit, its barycentric
 coordinates and normal. Colour is the object's texture (bilinear, through the triangle's uvs) or
 flat colour, lit by one point light plus ambient, with shadows from a second ray towards the light.
-Chosen over pybullet's TinyRenderer by measurement (``bench/sim.py``): depth comes for free with
-colour, textures are sampled at full resolution and shadows are exact.
+Measured against pybullet's TinyRenderer (``bench/sim.py``): TinyRenderer draws an RGB frame about
+1.6x faster, the ray caster a depth frame faster. We pay for colour because the same rays give
+exact metric depth and a surface id per pixel (ground truth for every pixel), the 1 mm textures
+are sampled bilinearly, and shadows from a placed work light are exact.
 """
 from __future__ import annotations
 
