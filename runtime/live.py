@@ -142,7 +142,7 @@ class LiveRunner:
         self.accepting = True  # cleared once drained: later inputs are not ours to handle
         self.last_input = time.monotonic()
         self.failure: BaseException | None = None
-        self.recorded: dict[str, int] | None = None  # the recorder's written counts, from its heartbeats
+        self.recorded: dict[str, int] | None = None  # the recorder's highest written seqs, from its heartbeats
         self.executor: Executor | None = None
 
     # zenoh threads ------------------------------------------------------------------------
@@ -176,35 +176,35 @@ class LiveRunner:
 
     def _on_recorder_beat(self, raw: RawMessage) -> None:
         try:
-            self.recorded = Heartbeat.codec().decode(raw.payload).received
+            self.recorded = Heartbeat.codec().decode(raw.payload).written_seq
         except Exception:
             pass
 
     def _await_recorded(self, ex: Executor) -> None:
-        """Keep the session open until the recorder has written what this node published.
+        """Keep the session open until the recorder has written this node's last message per topic.
 
         A zenoh session that closes drops what still waits in its send queues; when the recorder
         is behind (back-pressure), that would be the node's last messages. The recorder's
-        heartbeats say how many messages per topic it has written.
+        heartbeats say the highest seq it has written per topic and incarnation.
         """
         if self.recorded is None or not self.mission.recorder.enabled:
             return  # no recorder on this bus
         excluded = tuple(self.mission.recorder.exclude)
         sent = {**ex._seq, **{t: n for t, n in self.sink._internal_seq.items() if not t.startswith("_heartbeat/")}}
-        sent = {t: n for t, n in sent.items() if not (excluded and t.startswith(excluded))}
-        # wait while the recorder makes progress; a recorder that is not moving is not behind
+        last = {f"{t}#{self.incarnation}": n - 1 for t, n in sent.items()
+                if n > 0 and not (excluded and t.startswith(excluded))}
         timeout = self.mission.recorder.drain_timeout_s
-        last_total, last_progress = -1, time.monotonic()
-        while time.monotonic() - last_progress < min(timeout, STALL_S):
+        progress, since = None, time.monotonic()
+        while time.monotonic() - since < min(timeout, STALL_S):
             have = self.recorded or {}
-            missing = {t: n - have.get(t, 0) for t, n in sent.items() if have.get(t, 0) < n}
+            missing = {k: seq for k, seq in last.items() if have.get(k, -1) < seq}
             if not missing:
                 return
-            total = sum(have.get(t, 0) for t in sent)  # progress on our topics, not its own heartbeats
-            if total != last_total:
-                last_total, last_progress = total, time.monotonic()
+            now_progress = tuple(have.get(k, -1) for k in last)
+            if now_progress != progress:  # the recorder is getting through our messages
+                progress, since = now_progress, time.monotonic()
             time.sleep(0.05)
-        print(f"node {self.spec.name!r}: the recorder has not written {missing} (no progress for "
+        print(f"node {self.spec.name!r}: the recorder has not written up to {missing} (no progress for "
               f"{min(timeout, STALL_S):g} s); exiting anyway", file=sys.stderr, flush=True)
 
     def _heartbeat_loop(self) -> None:

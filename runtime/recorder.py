@@ -64,6 +64,7 @@ class Recorder:
         self.received = 0
         self.last_stamp = 0
         self.counts: dict[str, int] = {}
+        self.written_seq: dict[str, int] = {}  # stopping nodes wait until their last seq is here
         self.unknown: set[str] = set()
         self._hb_seq = 0
 
@@ -91,6 +92,9 @@ class Recorder:
                       file=sys.stderr, flush=True)
             w.add(raw.topic, model, raw.payload, env.stamp_ns, wall, env.seq)
             self.counts[raw.topic] = self.counts.get(raw.topic, 0) + 1
+            key = f"{raw.topic}#{env.incarnation}"
+            if env.seq > self.written_seq.get(key, -1):
+                self.written_seq[key] = env.seq
             self.received += 1
             w.tick()
 
@@ -110,7 +114,7 @@ class Recorder:
         self._publish(life, Lifecycle(node="recorder", state="ready", pid=os.getpid(),
                                       detail=str(self.writer.path)))
         while not self.stopping.wait(0.25):  # stopping nodes wait on these counts
-            self._publish(beat, Heartbeat(node="recorder", pid=os.getpid(), received=dict(self.counts),
+            self._publish(beat, Heartbeat(node="recorder", pid=os.getpid(), received=dict(self.counts), written_seq=dict(self.written_seq),
                                           queue_depth=self.queue.qsize(), sim_time_ns=self.last_stamp))
         # Drain: keep subscribing until the bus has been quiet for a moment, then finish the file.
         quiet_since, last = time.monotonic(), self.received

@@ -50,6 +50,8 @@ class Heartbeat(Message):
     published: dict[str, int] = Field(default_factory=dict)
     queue_depth: int = 0
     sim_time_ns: int = 0
+    written_seq: dict[str, int] = Field(default_factory=dict,
+                                        description="recorder only: highest seq written per 'topic#incarnation'")
 
 
 class Control(Message):
