@@ -63,6 +63,7 @@ class Executor:
         self.received: dict[str, int] = {}
         self.dropped: dict[str, int] = {}
         self.published: dict[str, int] = {}
+        self.seen_seq: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self.is_clock_provider = mission.clock.provider == spec.name
 
@@ -118,6 +119,9 @@ class Executor:
             return False
         h = msg.header
         self.received[name] = self.received.get(name, 0) + 1
+        key = f"{raw.topic}#{h.incarnation}"
+        if h.seq > self.seen_seq.get(key, -1):
+            self.seen_seq[key] = h.seq  # heartbeats tell producers how far we got (see live._await_consumers)
         self.sink.trace(("in", name, h.source, h.incarnation, h.seq))
         self.now_ns = max(self.now_ns, h.stamp_ns)
         if name == CLOCK_INPUT:

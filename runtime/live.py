@@ -30,8 +30,9 @@ HEARTBEAT_PERIOD_S = 0.5
 TRACE_FLUSH_S = 0.1
 TRACE_FLUSH_EVENTS = 512
 DRAIN_QUIET_S = 0.2
-DRAIN_MAX_S = 5.0
-STALL_S = 10.0  # stop waiting for a recorder that writes nothing for this long
+DRAIN_MAX_S = 60.0  # a node behind its inputs (back-pressure) catches up before it stops
+STALL_S = 10.0  # stop waiting for consumers that make no progress for this long
+PEER_ALIVE_S = 2.0  # a peer heard from this recently is waited for
 
 
 class LiveSink:
@@ -142,7 +143,7 @@ class LiveRunner:
         self.accepting = True  # cleared once drained: later inputs are not ours to handle
         self.last_input = time.monotonic()
         self.failure: BaseException | None = None
-        self.recorded: dict[str, int] | None = None  # the recorder's highest written seqs, from its heartbeats
+        self.peers: dict[str, tuple[dict[str, int], float]] = {}  # heartbeats: node -> (seen seqs, when)
         self.executor: Executor | None = None
 
     # zenoh threads ------------------------------------------------------------------------
@@ -174,38 +175,58 @@ class LiveRunner:
         elif ctl.command == "stop":
             self.stopping.set()
 
-    def _on_recorder_beat(self, raw: RawMessage) -> None:
+    def _on_peer_beat(self, raw: RawMessage) -> None:
         try:
-            self.recorded = Heartbeat.codec().decode(raw.payload).written_seq
+            beat = Heartbeat.codec().decode(raw.payload)
         except Exception:
-            pass
+            return
+        self.peers[beat.node] = (beat.seen_seq, time.monotonic())
 
-    def _await_recorded(self, ex: Executor) -> None:
-        """Keep the session open until the recorder has written this node's last message per topic.
+    def _consumers(self) -> dict[str, set[str]]:
+        """Who must have seen our last messages before we go: topic -> waiting peers (by wiring)."""
+        me = self.spec.name
+        wanted: dict[str, set[str]] = {}
+        for n in self.mission.nodes:
+            for ref in list(n.inputs.values()) + [f"{r}/reply" for r in n.calls.values()]:
+                if ref.split("/", 1)[0] == me and n.name != me:
+                    wanted.setdefault(ref, set()).add(n.name)
+        return wanted
 
-        A zenoh session that closes drops what still waits in its send queues; when the recorder
-        is behind (back-pressure), that would be the node's last messages. The recorder's
-        heartbeats say the highest seq it has written per topic and incarnation.
+    def _await_consumers(self, ex: Executor) -> None:
+        """Keep the session open until our consumers and the recorder have our last messages.
+
+        A zenoh session that closes drops what still waits in its send queues; when a consumer is
+        behind (back-pressure), those would be the last messages it needed. Peers' heartbeats say
+        the highest seq each has handled (or the recorder written) per topic and incarnation.
+        Peers not heard from lately (stopped, crashed, elsewhere) are not waited for.
         """
-        if self.recorded is None or not self.mission.recorder.enabled:
-            return  # no recorder on this bus
         excluded = tuple(self.mission.recorder.exclude)
         sent = {**ex._seq, **{t: n for t, n in self.sink._internal_seq.items() if not t.startswith("_heartbeat/")}}
-        last = {f"{t}#{self.incarnation}": n - 1 for t, n in sent.items()
-                if n > 0 and not (excluded and t.startswith(excluded))}
-        timeout = self.mission.recorder.drain_timeout_s
-        progress, since = None, time.monotonic()
-        while time.monotonic() - since < min(timeout, STALL_S):
-            have = self.recorded or {}
-            missing = {k: seq for k, seq in last.items() if have.get(k, -1) < seq}
+        consumers = self._consumers()
+        required: dict[tuple[str, str], int] = {}
+        for topic, n in sent.items():
+            if n == 0:
+                continue
+            key = f"{topic}#{self.incarnation}"
+            if self.mission.recorder.enabled and not (excluded and topic.startswith(excluded)):
+                required[("recorder", key)] = n - 1
+            for peer in consumers.get(topic, ()):
+                required[(peer, key)] = n - 1
+        timeout = min(self.mission.recorder.drain_timeout_s, STALL_S)
+        progress, since, missing = None, time.monotonic(), {}
+        while time.monotonic() - since < timeout:
+            now = time.monotonic()
+            alive = {p: seen for p, (seen, at) in self.peers.items() if now - at < PEER_ALIVE_S}
+            missing = {(p, k): seq for (p, k), seq in required.items() if p in alive and alive[p].get(k, -1) < seq}
             if not missing:
                 return
-            now_progress = tuple(have.get(k, -1) for k in last)
-            if now_progress != progress:  # the recorder is getting through our messages
-                progress, since = now_progress, time.monotonic()
+            now_progress = tuple(sorted((p, k, alive[p].get(k, -1)) for p, k in missing))
+            if now_progress != progress:  # they are getting through our messages
+                progress, since = now_progress, now
             time.sleep(0.05)
-        print(f"node {self.spec.name!r}: the recorder has not written up to {missing} (no progress for "
-              f"{min(timeout, STALL_S):g} s); exiting anyway", file=sys.stderr, flush=True)
+        print(f"node {self.spec.name!r}: {sorted({p for p, _ in missing})} still behind on "
+              f"{sorted({k for _, k in missing})} (no progress for {timeout:g} s); exiting anyway",
+              file=sys.stderr, flush=True)
 
     def _heartbeat_loop(self) -> None:
         reported = False
@@ -217,7 +238,7 @@ class LiveRunner:
                 self.sink.internal(f"_heartbeat/{self.spec.name}", Heartbeat(
                     node=self.spec.name, incarnation=self.incarnation, pid=os.getpid(),
                     received=dict(ex.received), dropped=dict(ex.dropped), published=dict(ex.published),
-                    queue_depth=self.waiting, sim_time_ns=ex.now_ns))
+                    queue_depth=self.waiting, sim_time_ns=ex.now_ns, seen_seq=dict(ex.seen_seq)))
             except Exception as exc:  # one bad beat must not silence the node for good
                 if self.stopping.is_set():
                     return
@@ -249,7 +270,7 @@ class LiveRunner:
             codec = reply_model.codec()
             self.bus.subscribe(f"{target}/reply", lambda raw, c=codec: self.sink.on_reply(raw, c))
         self.bus.subscribe("_control", self._on_control)
-        self.bus.subscribe("_heartbeat/recorder", self._on_recorder_beat)
+        self.bus.subscribe("_heartbeat/*", self._on_peer_beat)
         threading.Thread(target=self._heartbeat_loop, daemon=True).start()
         self.sink.lifecycle("ready")
         try:
@@ -266,7 +287,7 @@ class LiveRunner:
                 return self._fail(describe_exception(exc))
         self.sink.flush_trace(final=True)
         self.sink.lifecycle("stopped", exit_code=0)
-        self._await_recorded(ex)
+        self._await_consumers(ex)
         return 0
 
     def _loop(self, ex: Executor) -> None:

@@ -114,7 +114,7 @@ class Recorder:
         self._publish(life, Lifecycle(node="recorder", state="ready", pid=os.getpid(),
                                       detail=str(self.writer.path)))
         while not self.stopping.wait(0.25):  # stopping nodes wait on these counts
-            self._publish(beat, Heartbeat(node="recorder", pid=os.getpid(), received=dict(self.counts), written_seq=dict(self.written_seq),
+            self._publish(beat, Heartbeat(node="recorder", pid=os.getpid(), received=dict(self.counts), seen_seq=dict(self.written_seq),
                                           queue_depth=self.queue.qsize(), sim_time_ns=self.last_stamp))
         # Drain: keep subscribing until the bus has been quiet for a moment, then finish the file.
         quiet_since, last = time.monotonic(), self.received

@@ -50,8 +50,8 @@ class Heartbeat(Message):
     published: dict[str, int] = Field(default_factory=dict)
     queue_depth: int = 0
     sim_time_ns: int = 0
-    written_seq: dict[str, int] = Field(default_factory=dict,
-                                        description="recorder only: highest seq written per 'topic#incarnation'")
+    seen_seq: dict[str, int] = Field(default_factory=dict, description="highest seq handled (a node) or written "
+                                     "(the recorder) per 'topic#incarnation'; stopping producers wait on it")
 
 
 class Control(Message):
