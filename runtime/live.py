@@ -212,11 +212,17 @@ class LiveRunner:
                 required[("recorder", key)] = n - 1
             for peer in consumers.get(topic, ()):
                 required[(peer, key)] = n - 1
+        last = {f"{t}#{self.incarnation}": n - 1 for t, n in sent.items() if n > 0}
         timeout = min(self.mission.recorder.drain_timeout_s, STALL_S)
         progress, since, missing = None, time.monotonic(), {}
         while time.monotonic() - since < timeout:
             now = time.monotonic()
-            alive = {p: seen for p, (seen, at) in self.peers.items() if now - at < PEER_ALIVE_S}
+            alive = {p: seen for p, (seen, at) in self.peers.items() if now - at < PEER_ALIVE_S and p != self.spec.name}
+            # consumers not in the wiring (timer-driven nodes reading the clock) show up by consuming
+            for p, seen in alive.items():
+                for key, seq in last.items():
+                    if key in seen:
+                        required.setdefault((p, key), seq)
             missing = {(p, k): seq for (p, k), seq in required.items() if p in alive and alive[p].get(k, -1) < seq}
             if not missing:
                 return
