@@ -10,8 +10,8 @@
 """
 from __future__ import annotations
 
-import random
-import time
+import random  # allow-wallclock: WallClockNoise is deliberately nondeterministic (verify must catch it)
+import time  # allow-wallclock: see WallClockNoise
 
 from pydantic import Field
 
@@ -90,7 +90,7 @@ class WallClockNoise(Node):
     outputs = {"noisy": Scalar}
 
     def on_value(self, msg: Scalar) -> None:
-        self.publish("noisy", Scalar(value=msg.value + random.random() + time.time() % 1.0))
+        self.publish("noisy", Scalar(value=msg.value + random.random() + time.time() % 1.0))  # allow-wallclock
 
 
 class Crasher(Node):
