@@ -7,7 +7,8 @@ import pytest
 
 from conftest import messages, qam, run_mission
 from components.arm.kinematics import Kinematics
-from components.sweep.node import look_at_face, _xyzw
+from components.arm.kinematics import quat_xyzw as _xyzw
+from components.sweep.node import look_at_face
 from components.scene.generator import generate
 from runtime.recording import Recording
 from schemas.scene import SceneSpec

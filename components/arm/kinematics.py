@@ -16,6 +16,12 @@ import pinocchio as pin
 from components.robot import JOINTS, URDF
 
 
+def quat_xyzw(rotation: np.ndarray) -> tuple[float, float, float, float]:
+    """A rotation matrix as the (x, y, z, w) quaternion the messages carry."""
+    q = pin.Quaternion(np.asarray(rotation, float))
+    return float(q.x), float(q.y), float(q.z), float(q.w)
+
+
 @dataclass(frozen=True)
 class IkResult:
     ok: bool

@@ -92,7 +92,7 @@ class SceneGenerator:
         sm.objects.extend(surface_meshes.values())
         sm.objects.extend(screw_meshes.values())
         for f in faces:
-            front = float(surface_meshes[f.id].vertices.__sub__(f.origin).dot(f.normal).min()) - 0.001
+            front = float(((surface_meshes[f.id].vertices - f.origin) @ f.normal).min()) - 0.001
             sm.objects.append(mesh.frame_mesh(f, FRAME_DEPTH_M, min(front, -0.001)))
         ox, oy = room.origin_m
         sx, sy, sz = room.size_m

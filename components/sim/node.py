@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
-from components.arm.kinematics import Kinematics
+from components.arm.kinematics import Kinematics, quat_xyzw
 from components.robot import JOINTS, SENSOR_FRAMES
 from components.scene.generator import scene_for_mission
 from components.sim import sensors
@@ -28,12 +28,6 @@ TF_PARENTS = {"carriage": "world", "base_link": "carriage", "link_1": "base_link
               "kinect_optical": "tool0", "d415_optical": "tool0", "lrf_0": "tool0", "lrf_1": "tool0",
               "lrf_2": "tool0", "laser_cross": "tool0"}
 
-
-def _quat_xyzw(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    import pinocchio as pin
-
-    q = pin.Quaternion(rotation)
-    return float(q.x), float(q.y), float(q.z), float(q.w)
 
 
 class Sim(Node):
@@ -111,7 +105,7 @@ class Sim(Node):
                 rel = poses[child] if parent == "world" else poses[parent].actInv(poses[child])
                 transforms.append(FrameTransform(parent_frame_id=parent, child_frame_id=child,
                                                  translation=Vector3(**dict(zip("xyz", rel.translation.tolist()))),
-                                                 rotation=Quaternion(**dict(zip("xyzw", _quat_xyzw(rel.rotation))))))
+                                                 rotation=Quaternion(**dict(zip("xyzw", quat_xyzw(rel.rotation))))))
             self.publish("tf", FrameTransforms(header=Header(stamp_ns=t), transforms=transforms))
             beam = poses[SENSOR_FRAMES["laser_cross"]]
             hit = sensors.laser_hit(self.caster, beam.translation, beam.rotation[:, 2])
@@ -143,8 +137,8 @@ class Sim(Node):
     def _capture_camera(self, capture_id: str, sensor: str, pose, stamp: int) -> None:
         cam = self.cameras[sensor]
         K = cam.K()
-        room = self.mission.scene.room if self.mission.scene else None
-        light = sensors.random_light(self.rng, room.origin_m if room else (-1, -1), room.size_m if room else (8, 5, 3))
+        room = self.scene.spec.room
+        light = sensors.random_light(self.rng, room.origin_m, room.size_m)
         header = Header(stamp_ns=stamp, frame_id=cam.frame)
         hits, color = self.caster.render(K, cam.width, cam.height, pose.rotation, pose.translation, light,
                                          with_color=cam.color)
@@ -162,7 +156,7 @@ class Sim(Node):
                                                                         K[0, 2], K[1, 2], header))
         self.publish("captures", CaptureInfo(
             header=header, capture_id=capture_id, sensor=sensor, frame_id=cam.frame,
-            camera_position_m=tuple(pose.translation.tolist()), camera_orientation_xyzw=_quat_xyzw(pose.rotation),
+            camera_position_m=tuple(pose.translation.tolist()), camera_orientation_xyzw=quat_xyzw(pose.rotation),
             light_position_m=light.position_m if cam.color else None, light_intensity=light.intensity if cam.color else None,
             ambient=light.ambient if cam.color else None, topics=[f"{self.name}/{t}" for t in topics],
             valid_fraction=float((depth > 0).mean())))
@@ -178,5 +172,5 @@ class Sim(Node):
                                         directions=[tuple(v) for v in dirs.tolist()]))
         self.publish("captures", CaptureInfo(header=header, capture_id=capture_id, sensor="lrf", frame_id="world",
                                              camera_position_m=tuple(origins[0].tolist()),
-                                             camera_orientation_xyzw=_quat_xyzw(poses["lrf_0"].rotation),
+                                             camera_orientation_xyzw=quat_xyzw(poses["lrf_0"].rotation),
                                              topics=[f"{self.name}/lrf"], valid_fraction=float((d > 0).mean())))

@@ -8,9 +8,9 @@ asked for once the arm has reached it. The node says done after the last view.
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from pydantic import Field
 
+from components.arm.kinematics import quat_xyzw
 from components.scene.generator import scene_for_mission
 from runtime.node import Node, NodeConfig
 from schemas.robot import CaptureInfo, CaptureRequest, MoveGoal, MoveResult
@@ -22,10 +22,6 @@ def look_at_face(face, s: float, t: float, standoff_m: float) -> tuple[np.ndarra
     rotation = np.column_stack([face.e_s, -face.e_t, -face.normal])
     return target + standoff_m * face.normal, rotation
 
-
-def _xyzw(rotation: np.ndarray) -> tuple[float, float, float, float]:
-    q = pin.Quaternion(rotation)
-    return float(q.x), float(q.y), float(q.z), float(q.w)
 
 
 class Sweep(Node):
@@ -83,7 +79,7 @@ class Sweep(Node):
             return
         v = self.views[self.index]
         self.publish("goal", MoveGoal(goal_id=v["id"], frame=v["frame"], position_m=tuple(v["pos"].tolist()),
-                                      orientation_xyzw=_xyzw(v["rot"]), speed_scale=self.config.speed_scale))
+                                      orientation_xyzw=quat_xyzw(v["rot"]), speed_scale=self.config.speed_scale))
 
     def on_result(self, msg: MoveResult) -> None:
         if self.index < 0 or self.index >= len(self.views) or msg.goal_id != self.views[self.index]["id"]:
