@@ -1,18 +1,23 @@
-"""How messages travel: zenoh sessions, key expressions and the envelope.
+"""How messages travel: zenoh sessions, key expressions, and a message's two parts.
 
 Topology: the launcher (``qam run``) opens a zenoh *router* on the mission's listen endpoint
 (loopback only by default). Each node is a *peer* that connects to it and listens on an ephemeral
 loopback port, so peers gossip their locators and link directly (no extra hop, shared memory
 between processes). Multicast scouting is off: nothing is announced beyond the configured links.
 
-Every sample carries a 24-byte-plus-name attachment (seq, sim stamp, incarnation, source) so the
-recorder and replay can index a message without decoding its payload.
+A message's encoding is ``head + body``: the sample's attachment carries the head, its payload
+the body. Plain messages have no head (and no attachment: reading and writing one costs ~20 µs
+a hop from Python, as much as validating the message; the header inside says who sent what).
+A message with a bulk field (an image's pixels) puts everything but the bulk's bytes in the head,
+so the bulk travels on its own: written once into shared memory by its producer, never copied by
+a node that forwards it, copied out only by code that reads it (see ``schemas.bulk``).
+zenoh-python gives no buffer access to a received payload, so every read is a copy; what this
+layout saves is the copies nobody needs.
 """
 from __future__ import annotations
 
 import json
 import socket
-import struct
 import time
 from dataclasses import dataclass
 from typing import Callable, Iterable
@@ -20,7 +25,7 @@ from typing import Callable, Iterable
 import zenoh
 
 KEY_ROOT = "qam"
-_ENVELOPE = struct.Struct("<QQI")
+SHM_MIN_BYTES = 64 * 1024  # fresh bulk from this size is written straight into shared memory
 
 
 def key_for(namespace: str, topic: str) -> str:
@@ -32,29 +37,27 @@ def topic_of(namespace: str, key: str) -> str:
     return key[len(prefix):] if key.startswith(prefix) else key
 
 
-@dataclass(frozen=True, slots=True)
-class Envelope:
-    seq: int
-    stamp_ns: int
-    incarnation: int
-    source: str
-
-    def pack(self) -> bytes:
-        return _ENVELOPE.pack(self.seq, self.stamp_ns, self.incarnation) + self.source.encode()
-
-    @classmethod
-    def unpack(cls, data: bytes) -> "Envelope":
-        seq, stamp, inc = _ENVELOPE.unpack_from(data)
-        return cls(seq, stamp, inc, data[_ENVELOPE.size:].decode())
-
-
 @dataclass(slots=True)
 class RawMessage:
-    """A message as it came off the bus (or out of a recording): topic, envelope, payload bytes."""
+    """A message as it came off the bus (or out of a recording).
+
+    Its encoding is ``head + body``; ``body`` is bytes, or (a bulk message fresh off the bus) the
+    transport's buffer, copied out only when somebody reads it.
+    """
 
     topic: str
-    envelope: Envelope | None
-    payload: bytes
+    body: "bytes | zenoh.ZBytes"
+    head: bytes = b""
+
+    @property
+    def payload(self) -> bytes:
+        """The whole encoding, as bytes (what a recording stores)."""
+        body = self.body if isinstance(self.body, bytes) else self.body.to_bytes()
+        return self.head + body if self.head else body
+
+    @property
+    def size(self) -> int:
+        return len(self.head) + len(self.body)
 
 
 def free_port(host: str = "127.0.0.1") -> int:
@@ -98,20 +101,39 @@ def peer_config(connect: list[str], shared_memory: bool = True) -> zenoh.Config:
 class Bus:
     """A zenoh session bound to one run namespace."""
 
-    def __init__(self, session: zenoh.Session, namespace: str):
+    def __init__(self, session: zenoh.Session, namespace: str, shm_pool_bytes: int = 0):
         self.session = session
         self.namespace = namespace
+        self.shm_pool_bytes = shm_pool_bytes
+        self._shm = None
         self._subscribers: list = []
 
     @classmethod
-    def open(cls, config: zenoh.Config, namespace: str) -> "Bus":
-        return cls(zenoh.open(config), namespace)
+    def open(cls, config: zenoh.Config, namespace: str, shm_pool_bytes: int = 0) -> "Bus":
+        return cls(zenoh.open(config), namespace, shm_pool_bytes)
 
     def publisher(self, topic: str, *, block: bool = True) -> "Publisher":
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
         pub = self.session.declare_publisher(key_for(self.namespace, topic), congestion_control=cc,
                                              reliability=zenoh.Reliability.RELIABLE)
-        return Publisher(topic, pub)
+        return Publisher(topic, pub, self)
+
+    def shm_write(self, data: bytes) -> "zenoh.shm.ZShmMut | bytes":
+        """``data`` copied into this process's shared-memory pool, or ``data`` itself when the
+        pool is off or full (zenoh then sends it its own way: its implicit pool or a copy)."""
+        if self.shm_pool_bytes <= 0:
+            return data
+        if self._shm is None:
+            import zenoh.shm as zshm
+
+            self._shm = zshm.ShmProvider.default_backend(self.shm_pool_bytes)
+            self._shm_policy = zshm.GarbageCollect(zshm.Defragment())
+        try:
+            buf = self._shm.alloc(len(data), self._shm_policy)
+        except zenoh.ZError:  # consumers still hold the pool's buffers
+            return data
+        buf[0:len(data)] = data
+        return buf
 
     def subscribe(self, topic_expr: str, callback: Callable[[RawMessage], None]) -> None:
         """``topic_expr`` may use zenoh wildcards (``**``). Callbacks run on zenoh threads."""
@@ -120,9 +142,11 @@ class Bus:
 
         def on_sample(sample: zenoh.Sample) -> None:
             att = sample.attachment
-            env = Envelope.unpack(att.to_bytes()) if att is not None else None
             topic = fixed if fixed is not None else topic_of(ns, str(sample.key_expr))
-            callback(RawMessage(topic, env, sample.payload.to_bytes()))
+            if att is None:
+                callback(RawMessage(topic, sample.payload.to_bytes()))
+            else:  # a head: the payload is a bulk field, left in zenoh's buffer until read
+                callback(RawMessage(topic, sample.payload, att.to_bytes()))
 
         self._subscribers.append(self.session.declare_subscriber(key_for(ns, topic_expr), on_sample))
 
@@ -143,14 +167,26 @@ class Bus:
 
 
 class Publisher:
-    __slots__ = ("topic", "_pub")
+    __slots__ = ("topic", "_pub", "_bus")
 
-    def __init__(self, topic: str, pub: zenoh.Publisher):
+    def __init__(self, topic: str, pub: zenoh.Publisher, bus: Bus):
         self.topic = topic
         self._pub = pub
+        self._bus = bus
 
-    def put(self, payload: bytes, envelope: Envelope) -> None:
-        self._pub.put(payload, attachment=envelope.pack())
+    def put(self, payload: bytes) -> None:
+        """A whole encoding (no head)."""
+        self._pub.put(payload)
+
+    def put_parts(self, head: bytes, body: "bytes | zenoh.ZBytes") -> None:
+        """An encoding in two parts. A ``body`` still in zenoh's buffer (forwarded unread) goes out
+        as it is; fresh bytes that are large go through shared memory."""
+        if not head:
+            self._pub.put(body)
+            return
+        if isinstance(body, bytes) and len(body) >= SHM_MIN_BYTES:
+            body = self._bus.shm_write(body)
+        self._pub.put(body, attachment=head)
 
     def wait_matched(self, timeout_s: float) -> bool:
         """Block until some subscriber matches this publisher (zenoh matching status)."""

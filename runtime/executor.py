@@ -13,7 +13,7 @@ from typing import Protocol
 
 import numpy as np
 
-from runtime.bus import Envelope, RawMessage
+from runtime.bus import RawMessage
 from runtime.node import CallTimeout, Node
 from schemas.header import Header
 from schemas.message import Message
@@ -24,7 +24,7 @@ SERVICE_PREFIX = "__service__:"
 
 
 class Sink(Protocol):
-    def publish(self, topic: str, payload: bytes, envelope: Envelope) -> None: ...
+    def publish(self, topic: str, head: bytes, body, seq: int) -> None: ...  # encoding = head + body
     def trace(self, event: tuple[str, str, str, int, int]) -> None: ...
     def await_reply(self, client: str, reply_topic: str, reply_to: str, timeout_s: float) -> RawMessage | None: ...
     def log(self, level: str, message: str) -> None: ...
@@ -67,8 +67,9 @@ class Executor:
         self._seq: dict[str, int] = {}
         self.is_clock_provider = mission.clock.provider == spec.name
 
-        # input topic -> (input name, model)
+        # input topic -> (input name, model); the hot path's lookups are prepared in setup()
         self.input_topics: dict[str, tuple[str, type[Message]]] = {}
+        self._inputs: dict[str, tuple] = {}
         for name, model in node_cls.inputs.items():
             if name in spec.inputs:  # optional inputs may be left unwired
                 self.input_topics[spec.inputs[name]] = (name, model)
@@ -102,15 +103,21 @@ class Executor:
                 raise KeyError(f"timer {t!r} is not declared in {type(self.node).__name__}.timers")
             self._timer_period[t] = int(round(period_s * 1e9))
             self._timer_due[t] = None
+        for topic, (name, model) in self.input_topics.items():
+            if name == CLOCK_INPUT or name.startswith(SERVICE_PREFIX):
+                handler = None
+            else:
+                handler = getattr(self.node, f"on_{name}")
+            self._inputs[topic] = (name, model.codec(), handler)
 
     def teardown(self) -> None:
         self.node.teardown()
 
     def handle(self, raw: RawMessage) -> bool:
         """Consume one input message. Returns False when it was malformed (dropped, counted, logged)."""
-        name, model = self.input_topics[raw.topic]
+        name, codec, handler = self._inputs[raw.topic]
         try:
-            msg = model.codec().decode(raw.payload)
+            msg = codec.decode_parts(raw.head, raw.body)
         except Exception as exc:  # pydantic ValidationError, protobuf DecodeError, bad JSON …
             self.dropped[name] = self.dropped.get(name, 0) + 1
             first = str(exc).strip().splitlines()
@@ -123,13 +130,14 @@ class Executor:
         if h.seq > self.seen_seq.get(key, -1):
             self.seen_seq[key] = h.seq  # heartbeats tell producers how far we got (see live._await_consumers)
         self.sink.trace(("in", name, h.source, h.incarnation, h.seq))
-        self.now_ns = max(self.now_ns, h.stamp_ns)
-        if name == CLOCK_INPUT:
+        if h.stamp_ns > self.now_ns:
+            self.now_ns = h.stamp_ns
+        if handler is not None:
+            handler(msg)
+        elif name == CLOCK_INPUT:
             self._fire_timers()
-        elif name.startswith(SERVICE_PREFIX):
-            self._serve(name[len(SERVICE_PREFIX):], msg)
         else:
-            getattr(self.node, f"on_{name}")(msg)
+            self._serve(name[len(SERVICE_PREFIX):], msg)
         return True
 
     def step(self, index: int) -> None:
@@ -168,13 +176,12 @@ class Executor:
         seq = self._seq.get(topic, 0)
         self._seq[topic] = seq + 1
         h = msg.header
-        stamp = h.stamp_ns or self.now_ns
+        stamp = int(h.stamp_ns or self.now_ns)
         # values the executor itself produces: no need to validate them again (hot path)
-        msg.header = Header.model_construct(stamp_ns=int(stamp), seq=seq, frame_id=h.frame_id, source=self.spec.name,
-                                            incarnation=self.incarnation, reply_to=h.reply_to)
-        payload = type(msg).codec().encode(msg)
+        msg.header = Header.trusted(stamp, seq, h.frame_id, self.spec.name, self.incarnation, h.reply_to)
+        head, body = type(msg).codec().encode_parts(msg)
         self.sink.trace(("out", port, "", self.incarnation, seq))
-        self.sink.publish(topic, payload, Envelope(seq, stamp, self.incarnation, self.spec.name))
+        self.sink.publish(topic, head, body, seq)
         self.published[port] = self.published.get(port, 0) + 1
         return seq
 
@@ -191,7 +198,7 @@ class Executor:
         if raw is None:
             self.sink.trace(("timeout", client, "", self.incarnation, seq))
             raise CallTimeout(f"{client} ({target}) did not reply within {timeout_s} s")
-        reply = reply_model.codec().decode(raw.payload)
+        reply = reply_model.codec().decode_parts(raw.head, raw.body)
         h = reply.header
         self.sink.trace(("reply", client, h.source, h.incarnation, h.seq))
         self.now_ns = max(self.now_ns, h.stamp_ns)

@@ -19,7 +19,7 @@ import threading
 import time
 from pathlib import Path
 
-from runtime.bus import Bus, Envelope, RawMessage, peer_config
+from runtime.bus import Bus, RawMessage, peer_config
 from runtime.executor import Executor, describe_exception
 from runtime.mission import load_component, parse_mission
 from schemas.header import Header
@@ -61,8 +61,8 @@ class LiveSink:
         for t in topics:
             self._pub(t)
 
-    def publish(self, topic: str, payload: bytes, envelope: Envelope) -> None:
-        self._pub(topic).put(payload, envelope)
+    def publish(self, topic: str, head: bytes, body, seq: int) -> None:
+        (self._pubs.get(topic) or self._pub(topic)).put_parts(head, body)
 
     def internal(self, topic: str, msg: Message) -> None:
         with self._lock:
@@ -70,7 +70,7 @@ class LiveSink:
             self._internal_seq[topic] = seq + 1
             stamp = self.now_ns()
             msg.header = Header(stamp_ns=stamp, seq=seq, source=self.node, incarnation=self.incarnation)
-            self._pub(topic).put(type(msg).codec().encode(msg), Envelope(seq, stamp, self.incarnation, self.node))
+            self._pub(topic).put(type(msg).codec().encode(msg))
 
     # --- trace ------------------------------------------------------------------------------
     def trace(self, event) -> None:
@@ -93,7 +93,7 @@ class LiveSink:
     # --- services ---------------------------------------------------------------------------
     def on_reply(self, raw: RawMessage, codec) -> None:
         try:
-            reply_to = codec.decode_header(raw.payload).reply_to
+            reply_to = codec.decode_parts(raw.head, raw.body).header.reply_to
         except Exception:
             return  # a malformed reply is not ours to trace; the caller times out
         if reply_to.startswith(f"{self.node}:{self.incarnation}:"):
@@ -132,7 +132,8 @@ class LiveRunner:
         mission = parse_mission((run_dir / "mission.yaml").read_text(), str(run_dir / "mission.yaml"))
         self.run_dir = run_dir
         self.mission, self.spec = mission, mission.node(node)
-        self.bus = Bus.open(peer_config(self.spec.connect or connect, mission.bus.shared_memory), namespace)
+        self.bus = Bus.open(peer_config(self.spec.connect or connect, mission.bus.shared_memory), namespace,
+                            mission.bus.shm_pool_bytes)
         self.sink = LiveSink(self.bus, node, incarnation)
         self.incarnation = incarnation
         self.started = threading.Event()
@@ -148,20 +149,23 @@ class LiveRunner:
 
     # zenoh threads ------------------------------------------------------------------------
     def _on_input(self, raw: RawMessage) -> None:
-        with self._count_lock:
-            self.waiting += 1
-            self.last_input = time.monotonic()
-        with self.lock:
+        self.last_input = time.monotonic()
+        if not self.lock.acquire(blocking=False):  # busy: count who waits (the heartbeat's queue depth)
+            with self._count_lock:
+                self.waiting += 1
+            self.lock.acquire()
             with self._count_lock:
                 self.waiting -= 1
+        try:
             if not self.accepting or self.failure is not None:
                 return
-            try:
-                self.executor.handle(raw)
-                self.sink.flush_trace()
-            except BaseException as exc:  # the node failed: the main thread reports it
-                self.failure = exc
-                self.stopping.set()
+            self.executor.handle(raw)
+            self.sink.flush_trace()
+        except BaseException as exc:  # the node failed: the main thread reports it
+            self.failure = exc
+            self.stopping.set()
+        finally:
+            self.lock.release()
 
     def _on_control(self, raw: RawMessage) -> None:
         try:

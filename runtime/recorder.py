@@ -2,8 +2,8 @@
 
 zenoh callbacks put raw samples on a bounded queue (a full queue blocks publishers, so nothing is
 dropped); one writer thread stores the payload bytes as they came off the wire: no decoding, no
-re-encoding. MCAP ``log_time`` is the sim stamp from the envelope, ``publish_time`` the wall time
-the recorder received the sample.
+re-encoding. MCAP ``log_time`` is the sim stamp from the message's header (read by the writer
+thread, off the publishers' path), ``publish_time`` the wall time the recorder received it.
 """
 from __future__ import annotations
 
@@ -18,7 +18,7 @@ import time
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 
-from runtime.bus import Bus, Envelope, RawMessage, peer_config
+from runtime.bus import Bus, RawMessage, peer_config
 from runtime.inbox import Empty, Inbox
 from runtime.mission import parse_mission, topic_types
 from runtime.recording import RecordingWriter
@@ -60,7 +60,7 @@ class Recorder:
         self.bus = Bus.open(peer_config(connect, self.mission.bus.shared_memory), namespace)
         self.stopping = threading.Event()
         self.finish = threading.Event()  # set once the bus is closed: the writer may then end
-        self.queue: Inbox = Inbox(QUEUE_ITEMS, self.finish, max_bytes=QUEUE_BYTES, size_of=lambda item: len(item[0].payload))
+        self.queue: Inbox = Inbox(QUEUE_ITEMS, self.finish, max_bytes=QUEUE_BYTES, size_of=lambda item: item[0].size)
         self.received = 0
         self.last_stamp = 0
         self.counts: dict[str, int] = {}
@@ -83,24 +83,36 @@ class Recorder:
                 if self.finish.is_set():
                     return
                 continue
-            env = raw.envelope or Envelope(0, self.last_stamp, 0, "")
-            self.last_stamp = max(self.last_stamp, env.stamp_ns)
             model = self.types.get(raw.topic)
             if model is None and raw.topic not in self.unknown:
                 self.unknown.add(raw.topic)
                 print(f"recorder: topic {raw.topic!r} is not in the mission; recording it without a schema",
                       file=sys.stderr, flush=True)
-            w.add(raw.topic, model, raw.payload, env.stamp_ns, wall, env.seq)
+            header = self._header(model, raw)
+            stamp = header.stamp_ns if header else self.last_stamp
+            self.last_stamp = max(self.last_stamp, stamp)
+            w.add(raw.topic, model, raw.payload, stamp, wall, header.seq if header else 0)
             self.counts[raw.topic] = self.counts.get(raw.topic, 0) + 1
-            key = f"{raw.topic}#{env.incarnation}"
-            if env.seq > self.written_seq.get(key, -1):
-                self.written_seq[key] = env.seq
+            if header is not None:
+                key = f"{raw.topic}#{header.incarnation}"
+                if header.seq > self.written_seq.get(key, -1):
+                    self.written_seq[key] = header.seq
             self.received += 1
             w.tick()
 
+    @staticmethod
+    def _header(model, raw: RawMessage) -> Header | None:
+        """The header of a sample, or None when it has none we can read (it is recorded all the same)."""
+        if model is None:
+            return None
+        try:
+            return model.codec().decode_header_parts(raw.head, raw.body)
+        except Exception:
+            return None
+
     def _publish(self, pub, msg) -> None:
         msg.header = Header(stamp_ns=self.last_stamp, seq=self._hb_seq, source="recorder")
-        pub.put(type(msg).codec().encode(msg), Envelope(self._hb_seq, self.last_stamp, 0, "recorder"))
+        pub.put(type(msg).codec().encode(msg))
         self._hb_seq += 1
 
     def run(self) -> int:

@@ -1,7 +1,7 @@
 """``qam replay REC``: publish a recording back onto the bus for live nodes and tools.
 
-Messages go out in log-time (sim-time) order with their original envelope (seq, stamp,
-incarnation, source), paced by sim time divided by ``speed`` (``None`` = as fast as possible).
+Messages go out in log-time (sim-time) order, byte for byte as recorded (each carries its own
+header: seq, stamp, incarnation, source), paced by sim time divided by ``speed`` (``None`` = as fast as possible).
 Live nodes join with ``qam run MISSION --join ENDPOINT --namespace NS``, or any zenoh client
 subscribes to ``qam/<NS>/**``.
 """
@@ -11,10 +11,9 @@ import signal
 import time
 from pathlib import Path
 
-from runtime.bus import Bus, Envelope, router_config
+from runtime.bus import Bus, router_config
 from runtime.console import Console
 from runtime.errors import QamError
-from runtime.mission import topic_types
 from runtime.recording import Recording, resolve_recording
 from runtime.verify import load_mission_of
 
@@ -28,7 +27,6 @@ def replay_recording(path: str | Path, *, console: Console, speed: float | None 
     path = resolve_recording(path)
     with Recording(path) as rec:
         mission = load_mission_of(rec)
-        types = topic_types(mission)
         known = set(rec.topics)
         if topics:
             missing = [t for t in topics if t not in known]
@@ -59,12 +57,7 @@ def replay_recording(path: str | Path, *, console: Console, speed: float | None 
                     delay = (m.log_time - t0_sim) / 1e9 / speed - (time.monotonic() - t0_wall)
                     if delay > 0:
                         time.sleep(delay)
-                try:
-                    h = types[m.topic].codec().decode_header(m.data) if m.topic in types else None
-                except Exception:
-                    h = None  # replay malformed samples as they were recorded
-                env = Envelope(h.seq, h.stamp_ns, h.incarnation, h.source) if h else Envelope(m.sequence, m.log_time, 0, "")
-                pubs[m.topic].put(m.data, env)
+                pubs[m.topic].put(m.data)  # as recorded, malformed samples included
                 sent += 1
             console.info(f"replayed {sent} messages")
             time.sleep(0.2)

@@ -16,13 +16,13 @@ import threading
 import time
 from pathlib import Path
 
-from runtime.bus import Bus, Envelope, RawMessage, resolve_endpoints, router_config
+from runtime.bus import Bus, RawMessage, resolve_endpoints, router_config
 from runtime.console import Console
 from runtime.processes import Child, spawn, stop_layers
 from runtime.executor import clock_topic
 from schemas.header import Header
 from schemas.mission import Mission, NodeSpec
-from schemas.std import Control, Heartbeat, Lifecycle, Log
+from schemas.std import Clock, Control, Heartbeat, Lifecycle, Log
 
 STOP_GRACE_S = 8.0
 RECORDER_GRACE_S = 30.0
@@ -88,6 +88,7 @@ class Supervisor:
         self.bus.subscribe("_lifecycle/*", self._on_lifecycle)
         self.bus.subscribe("_heartbeat/*", self._on_heartbeat)
         self.bus.subscribe("_log/*", self._on_log)
+        self.clock_codec = Clock.codec()
         self.bus.subscribe(clock_topic(self.mission), self._on_clock)
         self.control = self.bus.publisher("_control")
         self.life_pub = self.bus.publisher("_lifecycle/runtime")
@@ -98,7 +99,7 @@ class Supervisor:
         seq = self._seq[topic]
         self._seq[topic] = seq + 1
         msg.header = Header(stamp_ns=self.sim_time_ns, seq=seq, source="runtime")
-        pub.put(type(msg).codec().encode(msg), Envelope(seq, self.sim_time_ns, 0, "runtime"))
+        pub.put(type(msg).codec().encode(msg))
 
     def _announce(self, node: str, state: str, detail: str = "", exit_code: int | None = None, incarnation: int = 0) -> None:
         self._send(self.life_pub, Lifecycle(node=node, state=state, detail=detail, exit_code=exit_code,
@@ -131,8 +132,11 @@ class Supervisor:
         self.console.node_log(log.node, log.level, log.message)
 
     def _on_clock(self, raw: RawMessage) -> None:
-        if raw.envelope is not None:
-            self.sim_time_ns = max(self.sim_time_ns, raw.envelope.stamp_ns)
+        try:
+            stamp = self.clock_codec.decode_header(raw.payload).stamp_ns
+        except Exception:
+            return
+        self.sim_time_ns = max(self.sim_time_ns, stamp)
 
     # --- processes -------------------------------------------------------------------------
     def _pump(self, child: Child, stream, is_stdout: bool) -> None:

@@ -18,7 +18,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from runtime.bus import Envelope, RawMessage
+from runtime.bus import RawMessage
 from runtime.console import Console
 from runtime.errors import QamError, RecordingError
 from runtime.executor import Executor, describe_exception
@@ -131,10 +131,11 @@ class VerifySink:
     def trace(self, event) -> None:
         self._expect(tuple(event))
 
-    def publish(self, topic: str, payload: bytes, envelope: Envelope) -> None:
+    def publish(self, topic: str, head: bytes, body, seq: int) -> None:
+        payload = head + (body if isinstance(body, bytes) else body.to_bytes())
         self.result.total += 1
-        recorded = self.store.take(topic, (self.node, envelope.incarnation, envelope.seq))
-        where = f"{topic} seq {envelope.seq} (incarnation {envelope.incarnation})"
+        recorded = self.store.take(topic, (self.node, self.incarnation, seq))
+        where = f"{topic} seq {seq} (incarnation {self.incarnation})"
         if recorded is None:
             self._differ(f"{where}: not in the recording")
         elif recorded != payload:
@@ -155,7 +156,7 @@ class VerifySink:
         data = self.store.take(reply_topic, (ev[2], ev[3], ev[4]))
         if data is None:
             raise Diverged(f"reply {list(ev)} is not in the recording")
-        return RawMessage(reply_topic, None, data)
+        return RawMessage(reply_topic, data)
 
     def log(self, level: str, message: str) -> None:
         pass
@@ -194,7 +195,7 @@ def verify_node(path: Path, node: str) -> NodeResult:
                         data = sink.store.take(topic, (src, src_inc, seq))
                         if data is None:
                             raise Diverged(f"input {name} {src}#{src_inc}:{seq} on {topic} is not in the recording")
-                        if not ex.handle(RawMessage(topic, None, data)):
+                        if not ex.handle(RawMessage(topic, data)):
                             raise Diverged(f"recorded input {topic} {src}:{seq} no longer validates")
                     elif kind == "step":
                         ex.step(seq)

@@ -10,7 +10,7 @@ untouched.
 from __future__ import annotations
 
 import importlib
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf import timestamp_pb2  # noqa: F401  (registers timestamp.proto)
@@ -102,11 +102,13 @@ def _file_set(root: str) -> bytes:
 class ProtoCodec:
     """Codec for a pydantic model mirrored onto a Foxglove protobuf message.
 
-    The model class provides ``to_proto(self, pb)`` and ``from_proto(cls, pb, header)``. A class
-    with a large ``bytes`` field names it in ``proto_bulk_field``: ``to_proto`` leaves it out and the
-    codec appends it as a length-delimited field after the rest. Protobuf readers accept fields in
-    any order, and this skips two copies through upb (assigning and serialising 1 MB costs ~1 ms;
-    the join below is one memcpy, see ``bench/codecs.py``).
+    The model class provides ``to_proto(self, pb)`` and ``from_proto(cls, pb, header)``. A
+    :class:`~schemas.bulk.BulkMessage` has a large ``bytes`` field (``bulk_field``): ``to_proto``
+    leaves it out and the codec appends it as a length-delimited field after the rest. Protobuf
+    readers accept fields in any order, and this skips two copies through upb (assigning and
+    serialising 1 MB costs ~1 ms, see ``bench/codecs.py``). It also splits the encoding in two
+    parts, the *head* (all but the bulk's bytes) and the bulk, which the bus carries separately
+    (``encode_parts`` / ``decode_parts``; ``encode`` is their concatenation).
     """
 
     message_encoding = "protobuf"
@@ -119,7 +121,9 @@ class ProtoCodec:
         self.pb_class = message_factory.GetMessageClass(_pool.FindMessageTypeByName(type_name))
         self._file = f"foxglove/{type_name.split('.', 1)[1]}.proto"
         self._schema = _file_set(self._file)
-        self.bulk_field: str | None = getattr(cls, "proto_bulk_field", None)
+        from schemas.bulk import BulkMessage
+
+        self.bulk_field: str | None = cls.bulk_field if issubclass(cls, BulkMessage) else None
         if self.bulk_field:
             self._bulk_number = self.pb_class.DESCRIPTOR.fields_by_name[self.bulk_field].number
             self._bulk_tag = _varint((self._bulk_number << 3) | 2)
@@ -130,18 +134,48 @@ class ProtoCodec:
     def schema_data(self) -> bytes:
         return self._schema
 
-    def encode(self, msg: "Message") -> bytes:
+    def _encode_head(self, msg: "Message") -> bytes:
         pb = self.pb_class()
         h = msg.header
         qh = getattr(pb, HEADER_FIELD)
         qh.stamp_ns, qh.seq, qh.frame_id, qh.source, qh.incarnation, qh.reply_to = (
             h.stamp_ns, h.seq, h.frame_id, h.source, h.incarnation, h.reply_to)
         msg.to_proto(pb)
-        head = pb.SerializeToString(deterministic=True)
+        return pb.SerializeToString(deterministic=True)
+
+    def encode(self, msg: "Message") -> bytes:
+        head = self._encode_head(msg)
         if not self.bulk_field:
             return head
         bulk = getattr(msg, self.bulk_field)
         return b"".join((head, self._bulk_tag, _varint(len(bulk)), bulk)) if bulk else head
+
+    def encode_parts(self, msg: "Message") -> tuple[bytes, Any]:
+        """(head, body) with ``head + body == encode(msg)``; the body of a bulk message is its
+        bulk, possibly still the transport buffer it arrived in (not copied)."""
+        head = self._encode_head(msg)
+        if not self.bulk_field:
+            return b"", head
+        bulk = msg.bulk_payload()
+        if not len(bulk):
+            return b"", head
+        return b"".join((head, self._bulk_tag, _varint(len(bulk)))), bulk
+
+    def _parse_head(self, head: bytes, body: Any):
+        suffix = self._bulk_tag + _varint(len(body)) if self.bulk_field else b""
+        if not suffix or not head.endswith(suffix):
+            raise ValueError("message head does not end in its bulk field's tag and length")
+        return self._parse(head[:-len(suffix)])
+
+    def decode_parts(self, head: bytes, body: Any) -> "Message":
+        """Inverse of :meth:`encode_parts`; a body that is a transport buffer stays unread."""
+        if not head:
+            return self.decode(body)
+        pb = self._parse_head(head, body)
+        return self.cls.from_proto(pb, self._header(pb), bulk=body)
+
+    def decode_header_parts(self, head: bytes, body: Any) -> Header:
+        return self._header(self._parse_head(head, body)) if head else self.decode_header(body)
 
     def _parse(self, data: bytes):
         pb = self.pb_class()
@@ -150,9 +184,9 @@ class ProtoCodec:
 
     @staticmethod
     def _header(pb) -> Header:
+        # protobuf has typed these already (unsigned ints, UTF-8 strings): what Header checks holds
         qh = getattr(pb, HEADER_FIELD)
-        return Header(stamp_ns=qh.stamp_ns, seq=qh.seq, frame_id=qh.frame_id, source=qh.source,
-                      incarnation=qh.incarnation, reply_to=qh.reply_to)
+        return Header.trusted(qh.stamp_ns, qh.seq, qh.frame_id, qh.source, qh.incarnation, qh.reply_to)
 
     def _split(self, data: bytes) -> tuple[bytes, bytes | None]:
         """(the message without its bulk field, the bulk bytes): one copy of the bulk, none through upb."""

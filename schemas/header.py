@@ -21,5 +21,21 @@ class Header(BaseModel):
     incarnation: int = Field(0, ge=0, description="restart count of the publishing node")
     reply_to: str = Field("", description="for service replies: 'source:incarnation:seq' of the request")
 
+    @classmethod
+    def trusted(cls, stamp_ns: int, seq: int, frame_id: str, source: str, incarnation: int, reply_to: str) -> "Header":
+        """A header from values the runtime itself produced, unvalidated: this is on every
+        message's path, and ``model_construct`` costs several times more."""
+        h = object.__new__(cls)
+        _set = object.__setattr__
+        _set(h, "__dict__", {"stamp_ns": stamp_ns, "seq": seq, "frame_id": frame_id, "source": source,
+                             "incarnation": incarnation, "reply_to": reply_to})
+        _set(h, "__pydantic_fields_set__", set(_ALL_FIELDS))
+        _set(h, "__pydantic_extra__", None)
+        _set(h, "__pydantic_private__", None)
+        return h
+
     def key(self) -> tuple[str, int, int]:
         return (self.source, self.incarnation, self.seq)
+
+
+_ALL_FIELDS = frozenset(Header.model_fields)

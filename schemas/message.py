@@ -8,7 +8,7 @@ Foxglove protobuf schemas (see ``schemas.foxglove``), chosen by measurement (``b
 from __future__ import annotations
 
 import json
-from typing import ClassVar, Protocol
+from typing import Any, ClassVar, Protocol
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -28,6 +28,9 @@ class Codec(Protocol):
     def encode(self, msg: "Message") -> bytes: ...
     def decode(self, data: bytes) -> "Message": ...
     def decode_header(self, data: bytes) -> Header: ...
+    def encode_parts(self, msg: "Message") -> tuple[bytes, Any]: ...  # (head, body), see runtime.bus
+    def decode_parts(self, head: bytes, body: Any) -> "Message": ...
+    def decode_header_parts(self, head: bytes, body: Any) -> Header: ...
 
 
 class _HeaderOnly(BaseModel):
@@ -60,6 +63,19 @@ class JsonCodec:
 
     def decode(self, data: bytes) -> "Message":
         return self.cls.model_validate_json(data)
+
+    def encode_parts(self, msg: "Message") -> tuple[bytes, bytes]:
+        return b"", msg.__pydantic_serializer__.to_json(msg)
+
+    def decode_parts(self, head: bytes, body: bytes) -> "Message":
+        if head:
+            raise ValueError("a JSON message has no head")
+        return self.cls.model_validate_json(body)
+
+    def decode_header_parts(self, head: bytes, body: bytes) -> Header:
+        if head:
+            raise ValueError("a JSON message has no head")
+        return self.decode_header(body)
 
     def decode_header(self, data: bytes) -> Header:
         return _HeaderOnly.model_validate_json(data).header

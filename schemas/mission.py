@@ -67,6 +67,12 @@ class BusConfig(_Strict):
     connect: list[str] = Field(default_factory=list, description="other launchers/routers to join (multi-host)")
     allow_remote: bool = Field(False, description="permit listening on non-loopback addresses")
     shared_memory: bool = Field(True, description="zenoh shared memory for large payloads on one host")
+    shm_pool_mb: int = Field(64, ge=0, le=4096, description="each node's shared-memory pool for the bulk of large "
+                             "messages (images, clouds); memory is used only as written; 0 = let zenoh copy")
+
+    @property
+    def shm_pool_bytes(self) -> int:
+        return self.shm_pool_mb * 1024 * 1024 if self.shared_memory else 0
 
     @model_validator(mode="after")
     def _loopback_only(self) -> "BusConfig":

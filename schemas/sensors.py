@@ -8,8 +8,9 @@ from __future__ import annotations
 from typing import ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationInfo, model_validator
 
+from schemas.bulk import BulkMessage
 from schemas.foxglove import ProtoCodec, set_timestamp
 from schemas.header import Header
 from schemas.message import Message
@@ -21,19 +22,17 @@ _NUMPY = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), 
 
 class _Proto(Message):
     proto_type: ClassVar[str] = ""
-    proto_bulk_field: ClassVar[str | None] = None  # see ProtoCodec
 
     @classmethod
     def make_codec(cls):
         return ProtoCodec(cls, cls.proto_type)
 
 
-class RawImage(_Proto):
+class RawImage(BulkMessage, _Proto):
     """An uncompressed image (``foxglove.RawImage``). Depth is ``32FC1`` metres or ``16UC1`` mm."""
 
     schema_name = "foxglove.RawImage"
     proto_type = "foxglove.RawImage"
-    proto_bulk_field = "data"
     width: int = Field(ge=0)
     height: int = Field(ge=0)
     encoding: str
@@ -41,11 +40,12 @@ class RawImage(_Proto):
     data: bytes
 
     @model_validator(mode="after")
-    def _check(self) -> "RawImage":
+    def _check(self, info: ValidationInfo) -> "RawImage":
         if self.encoding not in _BYTES_PER_PIXEL:
             raise ValueError(f"encoding {self.encoding!r} is not one of {sorted(_BYTES_PER_PIXEL)}")
-        if self.step < self.width * _BYTES_PER_PIXEL[self.encoding] or len(self.data) != self.step * self.height:
-            raise ValueError(f"{len(self.data)} bytes do not fit {self.width}x{self.height} {self.encoding} step {self.step}")
+        n = self.bulk_length(info)
+        if self.step < self.width * _BYTES_PER_PIXEL[self.encoding] or n != self.step * self.height:
+            raise ValueError(f"{n} bytes do not fit {self.width}x{self.height} {self.encoding} step {self.step}")
         return self
 
     @classmethod
@@ -71,9 +71,9 @@ class RawImage(_Proto):
         # ``data`` is appended by ProtoCodec (bulk_field): copying it into protobuf costs ~1 ms/MB
 
     @classmethod
-    def from_proto(cls, pb, header: Header, bulk: bytes | None = None) -> "RawImage":
-        return cls(header=header, width=pb.width, height=pb.height, encoding=pb.encoding,
-                   step=pb.step, data=pb.data if bulk is None else bulk)
+    def from_proto(cls, pb, header: Header, bulk=None) -> "RawImage":
+        return cls.with_bulk(dict(header=header, width=pb.width, height=pb.height, encoding=pb.encoding, step=pb.step),
+                             pb.data if bulk is None else bulk)
 
 
 class Vector3(BaseModel):
@@ -120,21 +120,21 @@ class PackedField(BaseModel):
     type: str = Field(description="uint8 … float64")
 
 
-class PointCloud(_Proto):
+class PointCloud(BulkMessage, _Proto):
     """Packed points (``foxglove.PointCloud``), e.g. x, y, z float32 and optional rgba uint8."""
 
     schema_name = "foxglove.PointCloud"
     proto_type = "foxglove.PointCloud"
-    proto_bulk_field = "data"
     pose: Pose = Field(default_factory=Pose)
     point_stride: int = Field(ge=1)
     fields: list[PackedField]
     data: bytes
 
     @model_validator(mode="after")
-    def _check(self) -> "PointCloud":
-        if len(self.data) % self.point_stride:
-            raise ValueError(f"{len(self.data)} bytes are not a whole number of {self.point_stride}-byte points")
+    def _check(self, info: ValidationInfo) -> "PointCloud":
+        n = self.bulk_length(info)
+        if n % self.point_stride:
+            raise ValueError(f"{n} bytes are not a whole number of {self.point_stride}-byte points")
         for f in self.fields:
             if f.type not in _FIELD_TYPES:
                 raise ValueError(f"field {f.name!r}: type {f.type!r} is not one of {sorted(_FIELD_TYPES)}")
@@ -142,7 +142,7 @@ class PointCloud(_Proto):
 
     @property
     def num_points(self) -> int:
-        return len(self.data) // self.point_stride
+        return self.bulk_length() // self.point_stride
 
     @classmethod
     def from_xyz(cls, xyz: np.ndarray, rgb: np.ndarray | None = None, header: Header | None = None) -> "PointCloud":
@@ -187,11 +187,11 @@ class PointCloud(_Proto):
         # ``data`` is appended by ProtoCodec (bulk_field)
 
     @classmethod
-    def from_proto(cls, pb, header: Header, bulk: bytes | None = None) -> "PointCloud":
+    def from_proto(cls, pb, header: Header, bulk=None) -> "PointCloud":
         fields = [PackedField(name=f.name, offset=f.offset, type=_FIELD_DTYPES.get(f.type, "unknown"))
                   for f in pb.fields]
-        return cls(header=header, pose=_pose_from_proto(pb.pose), point_stride=pb.point_stride,
-                   fields=fields, data=pb.data if bulk is None else bulk)
+        return cls.with_bulk(dict(header=header, pose=_pose_from_proto(pb.pose), point_stride=pb.point_stride,
+                                  fields=fields), pb.data if bulk is None else bulk)
 
 
 class FrameTransform(BaseModel):

@@ -7,8 +7,9 @@ import time
 import pytest
 
 from conftest import REPO, messages, qam, qam_bg, run_mission, stop, wait_for, write_mission
-from runtime.bus import Bus, Envelope, peer_config, router_config
+from runtime.bus import Bus, peer_config, router_config
 from runtime.recording import Recording
+from schemas.sensors import RawImage
 from schemas.std import Lifecycle, Scalar
 
 DEMO = """
@@ -53,6 +54,38 @@ def test_typed_pubsub_between_processes(demo_run):
     assert sums[-1]["value"] == pytest.approx(counter[-1]["value"] * 4)
     # the noise comes from the seeded per-node rng: never zero, never repeated
     assert all(abs(m["value"] - m["header"]["seq"]) > 0 for m in counter)
+
+
+IMAGES = """
+name: images
+duration_s: 1
+nodes:
+  - name: camera
+    component: components.demo.sensors:FakeRgbd
+    config: {rate_hz: 30, width: 640, height: 480, pool: 3}
+  - name: throttle
+    component: components.demo.sensors:ImageThrottle
+    config: {every: 3}
+    inputs: {image: camera/color}
+"""
+
+
+def test_large_images_between_processes_forwarded_and_recorded_exactly(tmp_path):
+    """640x480 frames go through shared memory; the throttle forwards them without reading them.
+    What the recorder stores is the same encoding either way, and replay --verify agrees."""
+    proc, out = run_mission(tmp_path, IMAGES)
+    assert proc.returncode == 0, proc.stderr
+    codec = RawImage.codec()
+    with Recording(out) as rec:
+        sent = [codec.decode(m.data) for m in rec.messages(topics=["camera/color"])]
+        forwarded = [codec.decode(m.data) for m in rec.messages(topics=["throttle/image"])]
+    assert len(sent) >= 28 and len(forwarded) == (len(sent) + 2) // 3
+    for i, f in enumerate(forwarded):
+        original = sent[3 * i]
+        assert (f.header.source, f.header.seq, f.header.stamp_ns) == ("throttle", i, original.header.stamp_ns)
+        assert f.data == original.data and (f.width, f.height, f.encoding) == (640, 480, "rgb8")
+    verify = qam("replay", str(out), "--verify", "throttle")
+    assert verify.returncode == 0 and f"{len(forwarded)}/{len(forwarded)} messages identical" in verify.stdout + verify.stderr
 
 
 def test_stamps_come_from_the_sim_clock(demo_run):
@@ -113,7 +146,7 @@ def test_malformed_payload_is_dropped_counted_and_logged(tmp_path, free_port):
         payloads = [b"\xff\xfenot json", b'{"value": "NaNaNa"}', b'{"header": {}, "value": 1, "extra": 2}',
                     Scalar(value=1).model_dump_json().replace("value", "valeur").encode()]
         for p in payloads:
-            bad.put(p, Envelope(999, 0, 0, "intruder"))
+            bad.put(p)
         time.sleep(0.2)
     _, err = proc.communicate(timeout=60)  # the mission ends by itself at 4 s of sim time
     assert proc.returncode == 0, err
@@ -134,7 +167,7 @@ def test_replay_publishes_recording_onto_the_bus(demo_run, free_port):
     got: dict[str, list] = {}
     with Bus.open(router_config([ep]), "rp") as bus:
         def on_msg(raw):
-            got.setdefault(raw.topic, []).append((raw.envelope, raw.payload))
+            got.setdefault(raw.topic, []).append(raw.payload)
         bus.subscribe("**", on_msg)
         proc = qam("replay", str(demo_run), "--connect", ep, "--namespace", "rp", "--max-speed", timeout=60)
         assert proc.returncode == 0, proc.stderr
@@ -142,10 +175,10 @@ def test_replay_publishes_recording_onto_the_bus(demo_run, free_port):
     with Recording(demo_run) as rec:
         for topic in ["counter/value", "scaler/scaled", "adder/sum", "clock/clock"]:
             recorded = [m.data for m in rec.messages(topics=[topic])]
-            assert [p for _, p in got[topic]] == recorded, topic
+            assert got[topic] == recorded, topic
     assert not any(t.startswith("_") for t in got)  # runtime topics are not replayed by default
-    env = got["scaler/scaled"][5][0]
-    assert (env.source, env.seq) == ("scaler", 5)
+    h = Scalar.codec().decode_header(got["scaler/scaled"][5])
+    assert (h.source, h.seq) == ("scaler", 5)
 
 
 def test_replay_paces_by_sim_time(demo_run, free_port):

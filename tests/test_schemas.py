@@ -101,3 +101,64 @@ def test_trace_and_joint_state_validate():
     with pytest.raises(ValidationError):
         Trace(node="a", events=[("sideways", "x", "b", 0, 1)])
     JointState(names=["a"], position=[0.0])
+
+
+class _TransportBuffer:
+    """Stands in for a zenoh payload: can be measured and copied out, counts the copies."""
+
+    def __init__(self, data: bytes):
+        self._data, self.reads = data, 0
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def to_bytes(self) -> bytes:
+        self.reads += 1
+        return bytes(self._data)
+
+
+def test_two_part_encoding_concatenates_to_the_recorded_bytes():
+    img = RawImage.from_numpy(np.arange(48, dtype=np.uint8).reshape(4, 4, 3), "rgb8", Header(seq=7, source="cam"))
+    codec = RawImage.codec()
+    head, body = codec.encode_parts(img)
+    assert head and body == img.data and head + body == codec.encode(img)
+    assert codec.decode_parts(head, body) == img
+    assert codec.decode_header_parts(head, body) == img.header
+    json_head, json_body = Scalar.codec().encode_parts(Scalar(value=2.0))
+    assert json_head == b"" and Scalar.codec().decode_parts(json_head, json_body).value == 2.0
+    with pytest.raises(ValueError, match="bulk field"):  # a head that does not announce this bulk
+        codec.decode_parts(head, body + b"\0")
+
+
+def test_bulk_stays_in_the_transport_until_read_and_is_forwarded_uncopied():
+    img = RawImage.from_numpy(np.arange(48, dtype=np.uint8).reshape(4, 4, 3), "rgb8")
+    codec = RawImage.codec()
+    head, body = codec.encode_parts(img)
+    buf = _TransportBuffer(body)
+    msg = codec.decode_parts(head, buf)
+    assert buf.reads == 0 and msg.width == 4 and msg.bulk_length() == 48
+    assert codec.encode_parts(msg)[1] is buf  # forwarded unread: the same buffer goes out
+    np.testing.assert_array_equal(msg.to_numpy(), img.to_numpy())
+    assert buf.reads == 1 and msg.data is msg.data and buf.reads == 1  # copied out once
+    assert codec.encode_parts(msg)[1] is buf  # read but not replaced: still no copy
+    msg.data = bytes(48)
+    assert codec.encode_parts(msg)[1] == bytes(48)  # replaced: the new bytes go out
+
+
+def test_lazy_bulk_is_validated_by_length_and_materialised_by_whole_model_operations():
+    import copy
+    import pickle
+
+    codec = RawImage.codec()
+    img = RawImage.from_numpy(np.ones((2, 3), np.float32), "32FC1")
+    head, body = codec.encode_parts(img)
+    with pytest.raises(ValidationError, match="do not fit"):  # the length alone is checked
+        codec.decode_parts(head[:-1] + bytes([len(body) - 4]), _TransportBuffer(body[:-4]))
+    for use in (lambda m: m == img, lambda m: m.model_dump()["data"] == img.data,
+                lambda m: pickle.loads(pickle.dumps(m)) == img, lambda m: copy.deepcopy(m) == img,
+                lambda m: m.model_copy() == img, lambda m: "data=" in repr(m)):
+        assert use(codec.decode_parts(head, _TransportBuffer(body)))
+    cloud = PointCloud.from_xyz(np.zeros((5, 3)))
+    head, body = PointCloud.codec().encode_parts(cloud)
+    lazy_cloud = PointCloud.codec().decode_parts(head, _TransportBuffer(body))
+    assert lazy_cloud.num_points == 5 and "data" not in lazy_cloud.__dict__

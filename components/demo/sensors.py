@@ -54,3 +54,23 @@ class FakeJoints(Node):
         t = self.now_s()
         pos = [0.5 * np.sin(0.2 * t)] + [0.3 * np.sin(t + k) for k in range(6)]
         self.publish("joint_states", JointState(names=JOINTS, position=[float(p) for p in pos]))
+
+
+class ImageThrottle(Node):
+    """Forwards every ``every``-th image, like ROS's ``topic_tools throttle``. It never reads the
+    pixels, so none are copied: each forwarded frame leaves in the shared-memory buffer it came in
+    (see ``schemas.bulk``)."""
+
+    class Config(NodeConfig):
+        every: int = Field(2, ge=1)
+
+    inputs = {"image": RawImage}
+    outputs = {"image": RawImage}
+
+    def setup(self) -> None:
+        self.seen = 0
+
+    def on_image(self, msg: RawImage) -> None:
+        if self.seen % self.config.every == 0:
+            self.publish("image", msg)
+        self.seen += 1
