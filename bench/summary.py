@@ -16,16 +16,20 @@ def _load(name: str) -> dict | None:
 
 
 def bus(d: dict) -> list[str]:
-    out = ["**Bus** (`bench/bus.py`, closed-loop round trip between two processes, p50 / p99 ms):", "",
-           "| payload | raw zenoh | raw zenoh + handler thread | qam | qam + recorder | dora-rs 1.1 | qam / raw | qam / dora |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = [f"**Bus** (`bench/bus.py`, closed-loop round trip between two processes, p50 / p99 ms, "
+           f"median of {d.get('repeats', 1)} interleaved runs):", "",
+           "| payload | raw zenoh | raw zenoh + handler thread | raw zenoh + validation | qam | qam + recorder | dora-rs 1.1 "
+           "| qam / raw | qam / (raw + validation) | qam / dora |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for name, row in d["payloads"].items():
         def cell(k):
             r = row.get(k, {})
             return f"{r['p50_ms']:.2f} / {r['p99_ms']:.2f}" if "p50_ms" in r else "–"
         ratios = row["ratios"]
-        out.append(f"| {name} | {cell('raw_zenoh')} | {cell('raw_zenoh_threaded')} | {cell('qam')} | {cell('qam_recording')} "
-                   f"| {cell('dora')} | {ratios['qam_p50_over_raw']:.2f} | {ratios.get('qam_p50_over_dora', float('nan')):.2f} |")
+        out.append(f"| {name} | {cell('raw_zenoh')} | {cell('raw_zenoh_threaded')} | {cell('raw_zenoh_validated')} "
+                   f"| {cell('qam')} | {cell('qam_recording')} | {cell('dora')} | {ratios['qam_p50_over_raw']:.2f} "
+                   f"| {ratios.get('qam_p50_over_raw_validated', float('nan')):.2f} "
+                   f"| {ratios.get('qam_p50_over_dora', float('nan')):.2f} |")
     return out
 
 

@@ -80,6 +80,7 @@ class Executor:
         for svc, (req, _) in node_cls.services.items():
             self.input_topics[f"{spec.name}/{svc}/request"] = (SERVICE_PREFIX + svc, req)
         self.output_topics = {out: f"{spec.name}/{out}" for out in node_cls.outputs}
+        self._outputs = {out: (self.output_topics[out], model) for out, model in node_cls.outputs.items()}
         self._timer_due: dict[str, int | None] = {}
         self._timer_period: dict[str, int] = {}
 
@@ -165,12 +166,13 @@ class Executor:
 
     # --- outputs ------------------------------------------------------------------------------
     def publish(self, output: str, msg: Message) -> None:
-        if output not in self.output_topics:
-            raise KeyError(f"node {self.spec.name!r} has no output {output!r} (declared: {sorted(self.output_topics)})")
-        model = type(self.node).outputs[output]
+        try:
+            topic, model = self._outputs[output]
+        except KeyError:
+            raise KeyError(f"node {self.spec.name!r} has no output {output!r} (declared: {sorted(self.output_topics)})") from None
         if not isinstance(msg, model):
             raise TypeError(f"output {output!r} takes {model.__name__}, got {type(msg).__name__}")
-        self._emit(self.output_topics[output], output, msg)
+        self._emit(topic, output, msg)
 
     def _emit(self, topic: str, port: str, msg: Message) -> int:
         seq = self._seq.get(topic, 0)

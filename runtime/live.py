@@ -32,7 +32,8 @@ TRACE_FLUSH_EVENTS = 512
 DRAIN_QUIET_S = 0.2
 DRAIN_MAX_S = 60.0  # a node behind its inputs (back-pressure) catches up before it stops
 STALL_S = 10.0  # stop waiting for consumers that make no progress for this long
-PEER_ALIVE_S = 2.0  # a peer heard from this recently is waited for
+PEER_ALIVE_S = 10.0  # a peer heard from this recently is waited for (a back-pressured peer's
+# heartbeats queue behind its data and can be seconds late), unless it said it stopped or failed
 
 
 class LiveSink:
@@ -62,7 +63,11 @@ class LiveSink:
             self._pub(t)
 
     def publish(self, topic: str, head: bytes, body, seq: int) -> None:
-        (self._pubs.get(topic) or self._pub(topic)).put_parts(head, body)
+        pub = self._pubs.get(topic) or self._pub(topic)
+        if head:
+            pub.put_parts(head, body)
+        else:
+            pub.put(body)
 
     def internal(self, topic: str, msg: Message) -> None:
         with self._lock:
@@ -140,11 +145,13 @@ class LiveRunner:
         self.stopping = threading.Event()
         self.lock = threading.Lock()  # one handler at a time
         self.waiting = 0  # inputs queued on the lock (the heartbeat's queue depth)
+        self.handling = False  # an input's handler is running (perhaps blocked by back-pressure)
         self._count_lock = threading.Lock()
         self.accepting = True  # cleared once drained: later inputs are not ours to handle
         self.last_input = time.monotonic()
         self.failure: BaseException | None = None
         self.peers: dict[str, tuple[dict[str, int], float]] = {}  # heartbeats: node -> (seen seqs, when)
+        self.gone: set[str] = set()  # peers whose lifecycle says stopped or failed
         self.executor: Executor | None = None
 
     # zenoh threads ------------------------------------------------------------------------
@@ -159,12 +166,16 @@ class LiveRunner:
         try:
             if not self.accepting or self.failure is not None:
                 return
+            self.handling = True
             self.executor.handle(raw)
             self.sink.flush_trace()
         except BaseException as exc:  # the node failed: the main thread reports it
             self.failure = exc
             self.stopping.set()
         finally:
+            # a handler held up by back-pressure is activity too: draining must not stop behind it
+            self.handling = False
+            self.last_input = time.monotonic()
             self.lock.release()
 
     def _on_control(self, raw: RawMessage) -> None:
@@ -186,6 +197,16 @@ class LiveRunner:
             return
         self.peers[beat.node] = (beat.seen_seq, time.monotonic())
 
+    def _on_peer_life(self, raw: RawMessage) -> None:
+        try:
+            ev = Lifecycle.codec().decode(raw.payload)
+        except Exception:
+            return
+        if ev.state in ("stopped", "failed"):
+            self.gone.add(ev.node)
+        elif ev.state in ("starting", "ready"):  # restarted
+            self.gone.discard(ev.node)
+
     def _consumers(self) -> dict[str, set[str]]:
         """Who must have seen our last messages before we go: topic -> waiting peers (by wiring)."""
         me = self.spec.name
@@ -202,7 +223,8 @@ class LiveRunner:
         A zenoh session that closes drops what still waits in its send queues; when a consumer is
         behind (back-pressure), those would be the last messages it needed. Peers' heartbeats say
         the highest seq each has handled (or the recorder written) per topic and incarnation.
-        Peers not heard from lately (stopped, crashed, elsewhere) are not waited for.
+        Peers that said they stopped or failed, or were not heard from for PEER_ALIVE_S (crashed,
+        elsewhere), are not waited for.
         """
         excluded = tuple(self.mission.recorder.exclude)
         sent = {**ex._seq, **{t: n for t, n in self.sink._internal_seq.items() if not t.startswith("_heartbeat/")}}
@@ -221,7 +243,8 @@ class LiveRunner:
         progress, since, missing = None, time.monotonic(), {}
         while time.monotonic() - since < timeout:
             now = time.monotonic()
-            alive = {p: seen for p, (seen, at) in self.peers.items() if now - at < PEER_ALIVE_S and p != self.spec.name}
+            alive = {p: seen for p, (seen, at) in self.peers.items()
+                     if now - at < PEER_ALIVE_S and p != self.spec.name and p not in self.gone}
             # consumers not in the wiring (timer-driven nodes reading the clock) show up by consuming
             for p, seen in alive.items():
                 for key, seq in last.items():
@@ -281,6 +304,7 @@ class LiveRunner:
             self.bus.subscribe(f"{target}/reply", lambda raw, c=codec: self.sink.on_reply(raw, c))
         self.bus.subscribe("_control", self._on_control)
         self.bus.subscribe("_heartbeat/*", self._on_peer_beat)
+        self.bus.subscribe("_lifecycle/*", self._on_peer_life)
         threading.Thread(target=self._heartbeat_loop, daemon=True).start()
         self.sink.lifecycle("ready")
         try:
@@ -331,7 +355,7 @@ class LiveRunner:
         """Stopping: keep handling inputs until they stop coming (upstream nodes were stopped first)."""
         deadline = time.monotonic() + DRAIN_MAX_S
         while time.monotonic() < deadline and self.failure is None:
-            if time.monotonic() - self.last_input >= DRAIN_QUIET_S and self.waiting == 0:
+            if time.monotonic() - self.last_input >= DRAIN_QUIET_S and self.waiting == 0 and not self.handling:
                 break
             time.sleep(0.02)
         with self.lock:

@@ -66,8 +66,12 @@ class Child:
 
 
 def stop_layers(mission: Mission, names: list[str]) -> list[list[str]]:
-    """Layers in data-flow order (producers first; service callers before servers)."""
-    deps: dict[str, set[str]] = {n: set() for n in names}
+    """Layers in data-flow order (producers first; service callers before servers).
+
+    The clock is everyone's producer (timers run on it, though no mission wiring says so): it stops
+    first, and waits until its consumers have caught up with its last tick (``live``)."""
+    clock = "clock" if mission.clock.provider == "builtin" else mission.clock.provider
+    deps: dict[str, set[str]] = {n: ({clock} if n != clock and clock in names else set()) for n in names}
     for n in mission.nodes:
         if n.name not in deps:
             continue
@@ -79,6 +83,8 @@ def stop_layers(mission: Mission, names: list[str]) -> list[list[str]]:
             srv = ref.split("/")[0]
             if srv in deps and srv != n.name:
                 deps[srv].add(n.name)
+    if clock in deps:
+        deps[clock] = set()  # the root, whatever it consumes (a simulator takes commands)
     layers, left = [], dict(deps)
     while left:
         layer = [n for n, d in left.items() if not (d & set(left))] or [next(iter(left))]

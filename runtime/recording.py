@@ -58,8 +58,10 @@ class RecordingWriter:
         for name, media_type, data in attachments:
             self._writer.add_attachment(create_time=0, log_time=0, name=name, media_type=media_type, data=data)
 
-    def _journal_record(self, kind: bytes, body: bytes) -> None:
-        os.write(self._journal, kind + struct.pack("<I", len(body)) + body)
+    def _journal_record(self, kind: bytes, *parts: bytes) -> None:
+        # gathered, not concatenated: a frame's bytes are not copied once more on their way out
+        size = sum(len(p) for p in parts)
+        os.writev(self._journal, [kind, struct.pack("<I", size), *parts])
 
     def channel(self, topic: str, model) -> int:
         cid = self._channels.get(topic)
@@ -86,7 +88,7 @@ class RecordingWriter:
         cid = self.channel(topic, model)
         seq = sequence & 0xFFFFFFFF
         self._writer.add_message(cid, log_time=log_time, data=payload, publish_time=publish_time, sequence=seq)
-        self._journal_record(b"M", _J_MSG.pack(cid, log_time, publish_time, seq, len(payload)) + payload)
+        self._journal_record(b"M", _J_MSG.pack(cid, log_time, publish_time, seq, len(payload)), payload)
         self.messages += 1
         self.bytes += len(payload)
         self._pending += 1

@@ -87,6 +87,26 @@ nodes:
     assert proc.returncode == 1 and "node 'camera'" in text and "setup failed" in text and "Traceback" not in text
 
 
+def test_a_node_behind_its_inputs_handles_all_of_them_before_stopping(tmp_path):
+    """Each input takes the worker longer than the drain's quiet period: it still gets them all."""
+    proc, out = run_mission(tmp_path, """
+name: behind
+duration_s: 1
+nodes:
+  - name: counter
+    component: components.demo.nodes:Counter
+    config: {rate_hz: 8}
+  - name: worker
+    component: components.demo.nodes:SlowWorker
+    config: {work_s: 0.4}
+    inputs: {value: counter/value}
+""")
+    assert proc.returncode == 0, proc.stderr
+    sent = messages(out, "counter/value")
+    assert len(sent) >= 8
+    assert [m["value"] for m in messages(out, "worker/done")] == [m["value"] for m in sent]
+
+
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_signal_stops_everything_and_keeps_a_valid_recording(tmp_path, sig):
     mission = write_mission(tmp_path / "m.yaml", ENDLESS)

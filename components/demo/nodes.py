@@ -6,7 +6,8 @@
 - :class:`Accumulator`  a stateful sink-and-transform: running sum, so order of inputs matters;
 - :class:`WallClockNoise` deliberately nondeterministic (reads the wall clock and the global RNG);
 - :class:`Crasher`      raises after N inputs (restart-policy tests);
-- :class:`Doubler`      a service; :class:`Caller` calls it on every input.
+- :class:`Doubler`      a service; :class:`Caller` calls it on every input;
+- :class:`SlowWorker`   takes a fixed wall time per input (a CPU-heavy detector, for drain tests).
 """
 from __future__ import annotations
 
@@ -109,6 +110,21 @@ class Crasher(Node):
             raise ValueError(f"deliberate failure on input {self.n}")
         self.n += 1
         self.publish("passed", msg)
+
+
+class SlowWorker(Node):
+    """Stands in for a heavy handler: each input occupies it for ``work_s`` of wall time. Its output
+    depends only on its input, so it stays deterministic (sleeping reads no clock)."""
+
+    class Config(NodeConfig):
+        work_s: float = Field(0.3, ge=0, le=10)
+
+    inputs = {"value": Scalar}
+    outputs = {"done": Scalar}
+
+    def on_value(self, msg: Scalar) -> None:
+        time.sleep(self.config.work_s)
+        self.publish("done", Scalar(header=msg.header, value=msg.value))
 
 
 class Doubler(Node):
