@@ -12,7 +12,7 @@
 from __future__ import annotations
 
 import random  # allow-wallclock: WallClockNoise is deliberately nondeterministic (verify must catch it)
-import time  # allow-wallclock: see WallClockNoise
+import time  # allow-wallclock: see WallClockNoise and SlowWorker
 
 from pydantic import Field
 
@@ -123,7 +123,7 @@ class SlowWorker(Node):
     outputs = {"done": Scalar}
 
     def on_value(self, msg: Scalar) -> None:
-        time.sleep(self.config.work_s)
+        time.sleep(self.config.work_s)  # allow-wallclock: occupies the handler, reads no clock
         self.publish("done", Scalar(header=msg.header, value=msg.value))
 
 
