@@ -106,6 +106,8 @@ class Bus:
         self.namespace = namespace
         self.shm_pool_bytes = shm_pool_bytes
         self._shm = None
+        self.shm_bytes = 0  # written into the pool
+        self.shm_fallbacks = 0  # pool full: sent by copy
         self._subscribers: list = []
 
     @classmethod
@@ -130,9 +132,11 @@ class Bus:
             self._shm_policy = zshm.GarbageCollect(zshm.Defragment())
         try:
             buf = self._shm.alloc(len(data), self._shm_policy)
-        except zenoh.ZError:  # consumers still hold the pool's buffers
+        except zenoh.ZError:  # consumers still hold the pool's buffers (or the bulk outgrows it)
+            self.shm_fallbacks += 1
             return data
         buf[0:len(data)] = data
+        self.shm_bytes += len(data)
         return buf
 
     def subscribe(self, topic_expr: str, callback: Callable[[RawMessage], None]) -> None:

@@ -271,7 +271,8 @@ class LiveRunner:
                 self.sink.internal(f"_heartbeat/{self.spec.name}", Heartbeat(
                     node=self.spec.name, incarnation=self.incarnation, pid=os.getpid(),
                     received=dict(ex.received), dropped=dict(ex.dropped), published=dict(ex.published),
-                    queue_depth=self.waiting, sim_time_ns=ex.now_ns, seen_seq=dict(ex.seen_seq)))
+                    queue_depth=self.waiting, sim_time_ns=ex.now_ns, seen_seq=dict(ex.seen_seq),
+                    shm_bytes=self.bus.shm_bytes, shm_fallbacks=self.bus.shm_fallbacks))
             except Exception as exc:  # one bad beat must not silence the node for good
                 if self.stopping.is_set():
                     return

@@ -52,6 +52,9 @@ class Heartbeat(Message):
     sim_time_ns: int = 0
     seen_seq: dict[str, int] = Field(default_factory=dict, description="highest seq handled (a node) or written "
                                      "(the recorder) per 'topic#incarnation'; stopping producers wait on it")
+    shm_bytes: int = Field(0, ge=0, description="bulk bytes this node wrote into its shared-memory pool")
+    shm_fallbacks: int = Field(0, ge=0, description="bulk payloads sent by copy because the pool was full "
+                               "(consumers hold its buffers): raise bus.shm_pool_mb")
 
 
 class Control(Message):

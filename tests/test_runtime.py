@@ -84,8 +84,19 @@ def test_large_images_between_processes_forwarded_and_recorded_exactly(tmp_path)
         original = sent[3 * i]
         assert (f.header.source, f.header.seq, f.header.stamp_ns) == ("throttle", i, original.header.stamp_ns)
         assert f.data == original.data and (f.width, f.height, f.encoding) == (640, 480, "rgb8")
+    camera, throttle = messages(out, "_heartbeat/camera")[-1], messages(out, "_heartbeat/throttle")[-1]
+    assert camera["shm_bytes"] >= 640 * 480 * 3 and camera["shm_fallbacks"] == 0  # heartbeats lag a little
+    assert throttle["published"].get("image", 0) >= 1 and throttle["shm_bytes"] == 0  # forwarded, never rewritten
     verify = qam("replay", str(out), "--verify", "throttle")
     assert verify.returncode == 0 and f"{len(forwarded)}/{len(forwarded)} messages identical" in verify.stdout + verify.stderr
+
+
+def test_a_full_shared_memory_pool_falls_back_to_a_copy_and_says_so():
+    with Bus.open(peer_config([]), "shm", shm_pool_bytes=256 * 1024) as bus:
+        small, big = bytes(100_000), bytes(400_000)
+        assert not isinstance(bus.shm_write(small), bytes)  # in the pool
+        assert bus.shm_write(big) is big  # larger than the pool: sent as it is
+        assert (bus.shm_bytes, bus.shm_fallbacks) == (100_000, 1)
 
 
 def test_stamps_come_from_the_sim_clock(demo_run):
