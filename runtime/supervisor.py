@@ -1,8 +1,8 @@
 """``qam run``: start every node as a process, supervise it, stop everything cleanly.
 
-Order of a run: router → recorder (ready) → nodes (all ready) → ``start`` → supervise → stop in
-data-flow order (sources first, each node handles what is still arriving and waits until the
-recorder has written its last messages) → recorder finishes the file. How children are started
+Order of a run: router → recorder (ready) → nodes (all ready) → ``start`` → supervise → stop the
+clock, then the rest in data-flow order (each node handles what is still arriving and waits until
+its consumers and the recorder have its last messages) → recorder finishes the file. How children are started
 (environment, no orphans) is ``runtime.processes``.
 """
 from __future__ import annotations
