@@ -32,7 +32,7 @@ class Sink(Protocol):
 
 
 def clock_topic(mission: Mission) -> str:
-    return f"{'clock' if mission.clock.provider == 'builtin' else mission.clock.provider}/clock"
+    return f"{mission.clock_node}/clock"
 
 
 def node_rng(seed: int, name: str) -> np.random.Generator:

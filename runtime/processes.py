@@ -70,8 +70,8 @@ def stop_layers(mission: Mission, names: list[str]) -> list[list[str]]:
 
     The clock is everyone's producer (timers run on it, though no mission wiring says so): it stops
     first, and waits until its consumers have caught up with its last tick (``live``)."""
-    clock = "clock" if mission.clock.provider == "builtin" else mission.clock.provider
-    deps: dict[str, set[str]] = {n: ({clock} if n != clock and clock in names else set()) for n in names}
+    clock = mission.clock_node
+    deps: dict[str, set[str]] = {n: {clock} if clock in names else set() for n in names}
     for n in mission.nodes:
         if n.name not in deps:
             continue

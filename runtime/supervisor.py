@@ -284,8 +284,7 @@ class Supervisor:
                 self.failure = (f"lost the primary launcher at {', '.join(self.join)} "
                                 f"(no link for {self.mission.heartbeat_timeout_s:g} s)")
                 return "failure"
-        ends = set(self.mission.stop_when) | ({self.mission.clock.provider if self.mission.clock.provider != "builtin" else "clock"}
-                                              if self.mission.duration_s else set())
+        ends = set(self.mission.stop_when) | ({self.mission.clock_node} if self.mission.duration_s else set())
         finished = ends & set(self.done)
         if finished:
             return f"{sorted(finished)[0]} done: {self.done[sorted(finished)[0]]}"
@@ -390,7 +389,7 @@ class Supervisor:
         try:
             if self.primary and hasattr(self, "life_pub"):
                 self._announce("runtime", "stopping", detail=self.failure or self.stop_reason or "")
-            # nodes stay until the recorder has written their last messages (see live._await_recorded)
+            # nodes stay until their consumers and the recorder have their last messages (live._await_consumers)
             grace = STOP_GRACE_S + (self.mission.recorder.drain_timeout_s if self.mission.recorder.enabled else 0)
             for layer in self._stop_order():
                 self._stop_children(layer, grace)

@@ -126,6 +126,11 @@ class Mission(_Strict):
             raise ValueError(f"clock.provider: no node named {self.clock.provider!r}")
         return self
 
+    @property
+    def clock_node(self) -> str:
+        """The node that keeps sim time: the builtin ``clock`` or the provider (a simulator)."""
+        return "clock" if self.clock.provider == "builtin" else self.clock.provider
+
     def node(self, name: str) -> NodeSpec:
         for n in self.nodes:
             if n.name == name:
