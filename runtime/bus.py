@@ -24,6 +24,8 @@ from typing import Callable, Iterable
 
 import zenoh
 
+from schemas.bulk import join_parts
+
 KEY_ROOT = "qam"
 SHM_MIN_BYTES = 64 * 1024  # fresh bulk from this size is written straight into shared memory
 
@@ -52,8 +54,7 @@ class RawMessage:
     @property
     def payload(self) -> bytes:
         """The whole encoding, as bytes (what a recording stores)."""
-        body = self.body if isinstance(self.body, bytes) else self.body.to_bytes()
-        return self.head + body if self.head else body
+        return join_parts(self.head, self.body)
 
     @property
     def size(self) -> int:
@@ -183,11 +184,9 @@ class Publisher:
         self._pub.put(payload)
 
     def put_parts(self, head: bytes, body: "bytes | zenoh.ZBytes") -> None:
-        """An encoding in two parts. A ``body`` still in zenoh's buffer (forwarded unread) goes out
-        as it is; fresh bytes that are large go through shared memory."""
-        if not head:
-            self._pub.put(body)
-            return
+        """A bulk message's two parts (a headless encoding goes through :meth:`put`). A ``body``
+        still in zenoh's buffer (forwarded unread) goes out as it is; fresh bytes that are large
+        go through shared memory."""
         if isinstance(body, bytes) and len(body) >= SHM_MIN_BYTES:
             body = self._bus.shm_write(body)
         self._pub.put(body, attachment=head)

@@ -98,7 +98,7 @@ class LiveSink:
     # --- services ---------------------------------------------------------------------------
     def on_reply(self, raw: RawMessage, codec) -> None:
         try:
-            reply_to = codec.decode_parts(raw.head, raw.body).header.reply_to
+            reply_to = codec.decode_header_parts(raw.head, raw.body).reply_to
         except Exception:
             return  # a malformed reply is not ours to trace; the caller times out
         if reply_to.startswith(f"{self.node}:{self.incarnation}:"):

@@ -24,6 +24,7 @@ from runtime.errors import QamError, RecordingError
 from runtime.executor import Executor, describe_exception
 from runtime.mission import load_component, parse_mission, topic_types
 from runtime.recording import Recording, resolve_recording
+from schemas.bulk import join_parts
 from schemas.std import Trace
 
 
@@ -132,7 +133,7 @@ class VerifySink:
         self._expect(tuple(event))
 
     def publish(self, topic: str, head: bytes, body, seq: int) -> None:
-        payload = head + (body if isinstance(body, bytes) else body.to_bytes())
+        payload = join_parts(head, body)
         self.result.total += 1
         recorded = self.store.take(topic, (self.node, self.incarnation, seq))
         where = f"{topic} seq {seq} (incarnation {self.incarnation})"

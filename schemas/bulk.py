@@ -22,6 +22,13 @@ from schemas.message import Message
 BULK_LENGTH = "bulk_length"  # validation context key: the length of a bulk not yet read
 
 
+def join_parts(head: bytes, body: Any) -> bytes:
+    """A two-part encoding as one ``bytes``: ``head + body``, a transport buffer copied out."""
+    if not isinstance(body, bytes):
+        body = body.to_bytes()
+    return head + body if head else body
+
+
 class Bulk:
     """A transport buffer (anything with ``to_bytes()`` and ``len()``) and, once read, its bytes."""
 

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf import timestamp_pb2  # noqa: F401  (registers timestamp.proto)
 
+from schemas.bulk import BulkMessage, join_parts
 from schemas.header import Header
 
 if TYPE_CHECKING:
@@ -121,8 +122,6 @@ class ProtoCodec:
         self.pb_class = message_factory.GetMessageClass(_pool.FindMessageTypeByName(type_name))
         self._file = f"foxglove/{type_name.split('.', 1)[1]}.proto"
         self._schema = _file_set(self._file)
-        from schemas.bulk import BulkMessage
-
         self.bulk_field: str | None = cls.bulk_field if issubclass(cls, BulkMessage) else None
         if self.bulk_field:
             self._bulk_number = self.pb_class.DESCRIPTOR.fields_by_name[self.bulk_field].number
@@ -144,11 +143,7 @@ class ProtoCodec:
         return pb.SerializeToString(deterministic=True)
 
     def encode(self, msg: "Message") -> bytes:
-        head = self._encode_head(msg)
-        if not self.bulk_field:
-            return head
-        bulk = getattr(msg, self.bulk_field)
-        return b"".join((head, self._bulk_tag, _varint(len(bulk)), bulk)) if bulk else head
+        return join_parts(*self.encode_parts(msg))
 
     def encode_parts(self, msg: "Message") -> tuple[bytes, Any]:
         """(head, body) with ``head + body == encode(msg)``; the body of a bulk message is its

@@ -65,12 +65,12 @@ class JsonCodec:
         return self.cls.model_validate_json(data)
 
     def encode_parts(self, msg: "Message") -> tuple[bytes, bytes]:
-        return b"", msg.__pydantic_serializer__.to_json(msg)
+        return b"", self.encode(msg)
 
     def decode_parts(self, head: bytes, body: bytes) -> "Message":
         if head:
             raise ValueError("a JSON message has no head")
-        return self.cls.model_validate_json(body)
+        return self.decode(body)
 
     def decode_header_parts(self, head: bytes, body: bytes) -> Header:
         if head:
