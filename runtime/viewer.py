@@ -120,7 +120,6 @@ def log_scene(stream: rr.RecordingStream, run_dir: Path) -> int:
     for m in meshes:
         if m.name == "room_walls":
             continue  # a closed box around everything would hide it in the 3D view
-        kw = {}
         if m.texture is not None and m.uvs is not None and m.texture.exists():
             kw = {"vertex_texcoords": np.column_stack([m.uvs[:, 0], 1 - m.uvs[:, 1]]),
                   "albedo_texture": cv2.cvtColor(cv2.imread(str(m.texture)), cv2.COLOR_BGR2RGB)}

@@ -65,7 +65,9 @@ class ArmController(Node):
         start = self.now() + int(self.config.start_delay_s * 1e9)
         self.publish("trajectory", JointTrajectory.from_arrays(goal.goal_id, JOINTS, start, self.config.dt_s,
                                                                traj.positions, traj.velocities))
-        self.active = {"goal": goal, "q_goal": q_goal, "start": start,
+        # the pose the flange must reach, fixed once: every joint state is compared with it
+        wanted = self._target(goal) if goal.joints is None else self.kin.fk(q_goal, goal.frame)
+        self.active = {"goal": goal, "wanted": wanted, "start": start,
                        "end": start + int(traj.duration * 1e9),
                        "deadline": min(start + int((traj.duration + self.config.settle_s) * 1e9),
                                        self.now() + int(goal.timeout_s * 1e9))}
@@ -127,7 +129,7 @@ class ArmController(Node):
         t = msg.header.stamp_ns
         goal = a["goal"]
         q = np.array(msg.position)
-        perr, rerr = self._errors(goal, q, a["q_goal"])
+        perr, rerr = self._errors(goal.frame, q, a["wanted"])
         if t >= a["end"] and perr <= self.config.position_tol_m and rerr <= self.config.rotation_tol_rad:
             self.active = None
             return self._result(goal, "reached", q=q, perr=perr, rerr=rerr, duration=(t - a["start"]) / 1e9)
@@ -140,10 +142,8 @@ class ArmController(Node):
                          f" ({perr * 1000:.2f} mm, {np.degrees(rerr):.3f} deg off); arm held where it was",
                          q=q, perr=perr, rerr=rerr)
 
-    def _errors(self, goal: MoveGoal, q: np.ndarray, q_goal: np.ndarray) -> tuple[float, float]:
-        reached = self.kin.fk(q, goal.frame)
-        wanted = self._target(goal) if goal.joints is None else self.kin.fk(q_goal, goal.frame)
-        err = reached.actInv(wanted)
+    def _errors(self, frame: str, q: np.ndarray, wanted: pin.SE3) -> tuple[float, float]:
+        err = self.kin.fk(q, frame).actInv(wanted)
         return float(np.linalg.norm(err.translation)), float(np.linalg.norm(pin.log3(err.rotation)))
 
     def _result(self, goal: MoveGoal, status: str, detail: str = "", q=None, perr=None, rerr=None, duration=0.0) -> None:

@@ -29,7 +29,6 @@ TF_PARENTS = {"carriage": "world", "base_link": "carriage", "link_1": "base_link
               "lrf_2": "tool0", "laser_cross": "tool0"}
 
 
-
 class Sim(Node):
     class Config(NodeConfig):
         step_hz: float = Field(100.0, gt=0, description="sim steps (and joint states) per sim second")
@@ -142,7 +141,6 @@ class Sim(Node):
         header = Header(stamp_ns=stamp, frame_id=cam.frame)
         hits, color = self.caster.render(K, cam.width, cam.height, pose.rotation, pose.translation, light,
                                          with_color=cam.color)
-        topics = []
         if cam.color:
             depth = sensors.d415_depth(hits, color, cam, light, self.rng)
             self.publish("d415_color", RawImage.from_numpy(sensors.camera_image(color, self.rng), "rgb8", header))

@@ -23,7 +23,6 @@ def look_at_face(face, s: float, t: float, standoff_m: float) -> tuple[np.ndarra
     return target + standoff_m * face.normal, rotation
 
 
-
 class Sweep(Node):
     class Config(NodeConfig):
         standoff_m: float = Field(0.5, gt=0.2, lt=2.0, description="D415 distance from the wall")
