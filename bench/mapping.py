@@ -90,14 +90,18 @@ def bench_integration(unit, frames, resolution: float) -> dict:
             "octomap_leafs": int(tree.getNumLeafNodes()), "qam_known": int(grid.known.sum())}
 
 
-def bench_frontiers(unit, frames) -> dict:
+def bench_frontiers(unit, frames, bounds=((-2.0, -2.5, 0.0), (8.0, 4.3, 3.0))) -> dict:
+    """Incremental vs full-scan frontier update after each frame. The default bounds are the lab
+    room with a margin (200 x 136 x 60 = 1.6 M voxels at 5 cm); a larger bounded space with the
+    same frames shows what the paper names as its weakness: the scan grows with the space."""
     from components.mapping.frontiers import FrontierMap, full_frontiers
     from components.mapping.grid import GridSpec, OccupancyGrid
     from components.mapping.integrate import Camera, measure
 
-    spec = GridSpec.from_bounds((-2.0, -2.5, 0.0), (8.0, 4.3, 3.0), 0.05)  # 200 x 136 x 60 = 1.6 M voxels
+    spec = GridSpec.from_bounds(*bounds, 0.05)
     grid = OccupancyGrid(spec)
     fm = FrontierMap(spec)
+    fm.update(grid.state(), np.array([0], np.int64))  # compile (numba caches it) outside the timing
     cam = Camera(unit.published_K, unit.published_D, unit.width, unit.height)
     inc, full, changed, agree = [], [], [], True
     for depth, T in frames:
@@ -112,7 +116,7 @@ def bench_frontiers(unit, frames) -> dict:
         agree &= bool(np.array_equal(mask, fm.mask))
         changed.append(len(state_changed))
     later = slice(len(frames) // 2, None)  # once the map exists, an update changes a part of it
-    return {"voxels": spec.size, "updates": len(frames), "agree": agree,
+    return {"voxels": spec.size, "bounds_m": [list(b) for b in bounds], "updates": len(frames), "agree": agree,
             "incremental_ms_median": 1e3 * float(np.median(inc[later])), "full_ms_median": 1e3 * float(np.median(full[later])),
             "changed_voxels_median": float(np.median(changed[later])),
             "ratio_full_over_incremental": float(np.median(full[later]) / np.median(inc[later])),
@@ -230,6 +234,7 @@ def main() -> None:
     a = ap.parse_args()
     unit, frames = kinect_frames(a.frames)
     out = {"integration": bench_integration(unit, frames, 0.05), "frontiers": bench_frontiers(unit, frames),
+           "frontiers_large_space": bench_frontiers(unit, frames, ((-6.0, -6.0, 0.0), (12.0, 8.0, 5.0))),
            "nbv_scoring": bench_nbv(unit, frames), "tsp": bench_tsp()}
     run = a.mission
     if a.run_mission:
@@ -239,11 +244,12 @@ def main() -> None:
     if run is not None:
         out["mission"] = {"run": str(run), **stage_times(run)}
     write_result("mapping", out)
-    i, f = out["integration"], out["frontiers"]
+    i = out["integration"]
     print(f"integration: qam {i['qam_points_per_s'] / 1e6:.2f} M pts/s, OctoMap {i['octomap_points_per_s'] / 1e6:.2f} M pts/s"
           f" ({i['ratio_qam_over_octomap']:.1f}x)")
-    print(f"frontiers at {f['voxels'] / 1e6:.2f} M voxels: incremental {f['incremental_ms_median']:.1f} ms, full "
-          f"{f['full_ms_median']:.1f} ms ({f['ratio_full_over_incremental']:.1f}x), agree={f['agree']}")
+    for f in (out["frontiers"], out["frontiers_large_space"]):
+        print(f"frontiers at {f['voxels'] / 1e6:.2f} M voxels: incremental {f['incremental_ms_median']:.1f} ms, full "
+              f"{f['full_ms_median']:.1f} ms ({f['ratio_full_over_incremental']:.1f}x), agree={f['agree']}")
     print(f"nbv scoring: {out['nbv_scoring']['ms_all']:.0f} ms for {out['nbv_scoring']['candidates']} candidates")
     for n, row in out["tsp"].items():
         print(f"tsp {n}: " + ", ".join(f"{k} {v['length_m']:.1f} m ({v['vs_greedy']:.3f}) {v['s']:.2f} s" for k, v in row.items()))

@@ -30,6 +30,16 @@ class Abort(Exception):
         self.message = message
 
 
+def _cpu_seconds(c: Child) -> float | None:
+    import psutil
+
+    try:
+        t = psutil.Process(c.proc.pid).cpu_times()
+    except (psutil.Error, AttributeError):
+        return None
+    return t.user + t.system
+
+
 class Children:
     def __init__(self, mission: Mission, run_dir: Path, namespace: str, connect: list[str], console: Console,
                  remote: list[str], primary: bool, announce: Callable, restarted: Callable[[str], None]):
@@ -194,7 +204,16 @@ class Children:
                 continue
             code = c.proc.poll()
             hb = self.heard.get(c.name, c.last_heartbeat)
-            if code is None and c.ready and now - max(hb, c.last_heartbeat) > self.mission.heartbeat_timeout_s:
+            silent = now - max(hb, c.last_heartbeat) if code is None and c.ready else 0.0
+            timeout = self.mission.heartbeat_timeout_s
+            if silent <= timeout / 2:
+                c.cpu_s = None
+            elif c.cpu_s is None:
+                c.cpu_s = _cpu_seconds(c)  # overdue: from here on, is it computing or stuck?
+            if silent > timeout:
+                if self._busy(c, _cpu_seconds(c), timeout):  # in a call that holds the GIL: slow, not hung
+                    c.last_heartbeat, c.cpu_s = now, None
+                    continue
                 c.proc.kill()
                 c.proc.wait()
                 c.last_error = f"no heartbeat for {self.mission.heartbeat_timeout_s:g} s (hung?); killed"
@@ -208,6 +227,17 @@ class Children:
                 c.state, c.proc = "stopped", None
                 continue
             self._on_failure(c, code)
+
+    def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
+        """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a
+        normal estimate on millions of points, say); such a node is using the CPU, a hung one
+        (deadlocked, waiting forever) is not. Busy: it used at least a quarter of a core over the
+        last half of the timeout."""
+        if cpu is None or c.cpu_s is None or cpu - c.cpu_s < 0.25 * timeout / 2:
+            return False
+        self.console.info(f"{c.name}: no heartbeat for {timeout:g} s, but computing "
+                          f"({cpu - c.cpu_s:.1f} s of CPU in the last {timeout / 2:g} s); not taken for hung")
+        return True
 
     def _on_failure(self, c: Child, code: int) -> None:
         time.sleep(0.05)

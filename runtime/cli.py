@@ -16,6 +16,8 @@ app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_
                   help="qam: robotic quality assessment runtime (zenoh bus, MCAP recording, deterministic replay).")
 schema_app = typer.Typer(help="Print JSON Schemas.", no_args_is_help=True)
 app.add_typer(schema_app, name="schema")
+train_app = typer.Typer(help="Train the learned parts from the simulator's data.", no_args_is_help=True)
+app.add_typer(train_app, name="train")
 _state = {"quiet": False, "verbose": False}
 
 
@@ -150,6 +152,34 @@ def view(recording: Path = typer.Argument(..., help="recording (.mcap or run fol
     from runtime.viewer import view_recording
 
     view_recording(recording, save, _console())
+
+
+@train_app.command("screws")
+def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights folder (default: the shipped one)"),
+                 seed: int = typer.Option(0, "--seed", help="model init, batch order, augmentation"),
+                 data_seed: int = typer.Option(1, "--data-seed", help="poses, lights and lens draws of the dataset"),
+                 views: int = typer.Option(100, "--views", help="camera views per training scene"),
+                 scenes: Optional[int] = typer.Option(None, "--scenes", help="only the first N training scenes"),
+                 epochs: int = typer.Option(14, "--epochs"),
+                 steps: Optional[int] = typer.Option(None, "--steps", help="stop after this many steps (a smoke run)"),
+                 cache: Optional[Path] = typer.Option(Path("build/screw_dataset"), "--cache",
+                                                      help="dataset cache folder ('' = regenerate)")) -> None:
+    """The screw classifier (Xception-style CNN) on crops the simulator renders; writes weights and card.json."""
+    from components.screws.model import WEIGHTS_DIR
+    from components.screws.train import TrainConfig, train
+    from components.sim.screw_dataset import TRAIN_SEEDS, VALIDATION_SEEDS, load_or_build
+
+    config = TrainConfig(seed=seed, data_seed=data_seed, views_per_scene=views, epochs=epochs, max_steps=steps,
+                         out=out or WEIGHTS_DIR)
+    console = _console()
+    folder = cache if cache and str(cache) not in ("", ".") else None
+    console.info(f"dataset: {scenes or len(TRAIN_SEEDS)} training scenes + {len(VALIDATION_SEEDS)} held out, {views} views each"
+                 f"{'' if folder is None else f' (cached in {folder})'}")
+    data = load_or_build(TRAIN_SEEDS[:scenes] if scenes else TRAIN_SEEDS, views, data_seed, folder)
+    held_out = load_or_build(VALIDATION_SEEDS, views, data_seed + 1, folder)
+    result = train(config, data, held_out, log=console.info)
+    h = result["card"]["held_out"]
+    console.info(f"wrote {config.out / 'screw_cnn.pt'}; held-out accuracy {h['accuracy']:.4f}")
 
 
 def main() -> None:

@@ -60,6 +60,7 @@ class Child:
     ready: bool = False
     last_error: str = ""
     last_heartbeat: float = 0.0
+    cpu_s: float | None = None  # the process's CPU time when its heartbeats were last overdue
     restart_at: float | None = None
     output: collections.deque = field(default_factory=lambda: collections.deque(maxlen=40))
     stdout_lines: list = field(default_factory=list)

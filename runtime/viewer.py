@@ -110,6 +110,10 @@ class RerunLogger:
             self.rr.log("/logs/geometry", rr.TextLog(
                 f"not flat {msg.not_flat_fraction:.2%}, max {msg.max_deviation_mm:.1f} mm{corner}; " + "; ".join(
                     f"{sfc.id}: {sfc.not_flat_fraction:.2%}, {sfc.max_deviation_mm:.1f} mm" for sfc in msg.surfaces)))
+        elif name == "qam.ScrewFrame":
+            self._screw_frame(msg)
+        elif name == "qam.ScrewDetections":
+            self._screws(topic, msg)
         elif name == "qam.StageStatus":
             self.rr.log("/logs/stages", rr.TextLog(f"{msg.stage} {msg.state}: {msg.views} views"
                                                    + (f" ({msg.detail})" if msg.detail else ""),
@@ -200,6 +204,25 @@ class RerunLogger:
             self.rr.log(f"/images/{topic}", rr.DepthImage(a, meter=1000.0))
         else:
             self.rr.log(f"/images/{topic}", rr.Image(a[..., ::-1] if msg.encoding == "bgr8" else a))
+
+    def _screw_frame(self, msg) -> None:
+        """The Hough candidates the CNN kept, as circles on the colour image (green: a screw)."""
+        if not msg.image_topic:
+            return
+        s = msg.sightings
+        self.rr.log(f"/images/{msg.image_topic}/screws", rr.Points2D(
+            [x.pixel for x in s], radii=[max(x.radius_px, 1.0) for x in s],
+            colors=[[40, 220, 60] if x.probability >= 0.5 else [150, 150, 150] for x in s],
+            labels=[f"{x.probability:.2f}" for x in s]))
+
+    def _screws(self, topic: str, msg) -> None:
+        """Accepted screws where the robot believes they are, coloured by state."""
+        colours = {"unknown": [240, 200, 40], "ok": [40, 200, 60], "loose": [230, 40, 40], "recessed": [60, 110, 240]}
+        shown = [d for d in msg.screws if d.accepted]
+        self.rr.log(f"/world/{topic}", rr.Points3D(
+            [d.position_m for d in shown], radii=0.008, colors=[colours[d.state] for d in shown],
+            labels=[d.id + (f" {d.state} {d.protrusion_mm:+.1f} mm" if d.protrusion_mm is not None else "")
+                    for d in shown]))
 
     def _numbers(self, topic: str, obj: dict) -> None:
         for k, v in obj.items():

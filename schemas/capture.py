@@ -50,6 +50,7 @@ class SensorFrame:
     depth: RawImage | None = None
     ranges: LaserRanges | None = None
     valid_fraction: float | None = None
+    topics: dict[str, str] = field(default_factory=dict)  # role (color, depth, ...) -> the topic it came on
 
     def color_array(self) -> np.ndarray:
         if self.color is None:
@@ -108,5 +109,6 @@ class Capture:
                                            pose_matrix(s.position_m, s.orientation_xyzw),
                                            calibration=got.get("calibration"), color=got.get("color"),
                                            depth=got.get("depth"), ranges=got.get("ranges"),
-                                           valid_fraction=s.valid_fraction)
+                                           valid_fraction=s.valid_fraction,
+                                           topics={role: ref.topic for role, ref in s.parts.items()})
         return cls(info.capture_id, info.header, frames, list(info.joints))

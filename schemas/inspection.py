@@ -137,3 +137,51 @@ class GeometryReport(Message):
     corner_angle_deviation_deg: float | None = Field(None, description="corner_angle_deg - expected")
     points_used: int = Field(0, ge=0)
     points_rejected: int = Field(0, ge=0, description="dense points off every surface's plane (outliers)")
+
+
+class ScrewSighting(_Strict):
+    """One Hough candidate of one frame, as the CNN scored it and lifted to the world."""
+
+    capture_id: str
+    pixel: tuple[float, float]
+    radius_px: float = Field(ge=0)
+    probability: float = Field(ge=0, le=1, description="the CNN's screw probability")
+    position_m: Vec3 | None = Field(None, description="through the depth and the believed pose; None: no depth")
+
+
+class ScrewFrame(Message):
+    """The screw detector's view of one D415 capture (for viewers and for checking one frame)."""
+
+    schema_name = "qam.ScrewFrame"
+    capture_id: str
+    image_topic: str = Field("", description="the colour image the pixels refer to")
+    width_px: int
+    height_px: int
+    candidates: int = Field(ge=0, description="Hough circles proposed")
+    sightings: list[ScrewSighting] = Field(default_factory=list, description="those the CNN did not reject outright")
+
+
+class ScrewDetection(_Strict):
+    """One physical screw: its sightings across overlapping frames merged by world position."""
+
+    id: str
+    position_m: Vec3
+    position_std_mm: float = Field(ge=0, description="spread of the sightings' positions")
+    probability: float = Field(ge=0, le=1, description="mean CNN probability over its sightings")
+    sightings: int = Field(ge=1)
+    accepted: bool = Field(description="probability at or above the detector's threshold")
+    state: Literal["unknown", "ok", "loose", "recessed"] = "unknown"
+    protrusion_mm: float | None = Field(None, description="head above (+) or below (-) the board, from the lasers")
+
+
+class ScrewDetections(Message):
+    """Every screw the detector has found so far (accepted or not yet), merged across views."""
+
+    schema_name = "qam.ScrewDetections"
+    screws: list[ScrewDetection] = Field(default_factory=list)
+    frames: int = Field(0, ge=0)
+    threshold: float = Field(0.5, ge=0, le=1)
+
+    @property
+    def accepted(self) -> list[ScrewDetection]:
+        return [s for s in self.screws if s.accepted]

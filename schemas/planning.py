@@ -8,7 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.message import Message
 
 Vec3 = tuple[float, float, float]
-Stage = Literal["explore", "nbv", "segment", "scan", "geometry"]
+Stage = Literal["explore", "nbv", "segment", "scan", "geometry", "screws"]
 
 
 class StageCommand(Message):

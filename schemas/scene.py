@@ -67,6 +67,17 @@ class AnomalySpec(_Spec):
     crack_width_mm: tuple[float, float] = Field((1.5, 4.0))
 
 
+class DistractorSpec(_Spec):
+    """Screw-like marks a screw detector must not take for screws (paper Sec. II-B: the CNN sorts
+    Hough circles into screws and the rest)."""
+    nails: int = Field(8, ge=0, le=100, description="nail heads: plain grey discs, no cross")
+    nail_diameter_mm: tuple[float, float] = Field((4.5, 6.5))
+    specks: int = Field(10, ge=0, le=100, description="dark specks of dirt: small irregular blots")
+    speck_diameter_mm: tuple[float, float] = Field((3.0, 9.0))
+    holes: int = Field(4, ge=0, le=50, description="drilled holes: a dark bore inside a pale, torn rim")
+    hole_diameter_mm: tuple[float, float] = Field((6.0, 10.0))
+
+
 class SceneSpec(_Spec):
     seed: int | None = Field(None, description="defaults to the mission seed")
     room: RoomSpec = Field(default_factory=RoomSpec)
@@ -76,4 +87,5 @@ class SceneSpec(_Spec):
     flatness_threshold_mm: float = Field(10.0, gt=0)
     screws: ScrewSpec = Field(default_factory=ScrewSpec)
     anomalies: AnomalySpec = Field(default_factory=AnomalySpec)
+    distractors: DistractorSpec = Field(default_factory=DistractorSpec)
     track_length_m: float = Field(5.8, gt=0)

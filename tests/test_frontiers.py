@@ -43,7 +43,10 @@ def test_incremental_frontiers_agree_with_the_full_scan_after_thousands_of_updat
         blob = np.unique(np.clip(centre + rng.integers(-60, 60, rng.integers(1, 40)), 0, spec.size - 1))
         split = rng.integers(0, len(blob) + 1)
         _, state_changed = grid.update(blob[:split], blob[split:])
-        fm.update(grid.state(), state_changed)
+        before = fm.mask.copy()
+        flipped = fm.update(grid.state(), state_changed)
+        assert len(np.unique(flipped)) == len(flipped)  # each flip reported once
+        assert np.array_equal(np.sort(flipped), np.flatnonzero(before != fm.mask))
         if step % 250 == 0 or step == 2499:
             assert np.array_equal(fm.mask, full_frontiers(grid.state(), spec.shape)), step
     assert 0 < fm.mask.sum() < spec.size

@@ -154,6 +154,29 @@ def test_measured_patch_coverage_finds_the_hole_and_only_the_hole():
     assert 0.9 < holed.fraction() < 0.98
 
 
+def test_the_region_to_cover_follows_the_surface_past_a_short_patch():
+    """The segmenter's rectangle stops 0.3 m short of the wall's free end: where the dense cloud
+    shows the wall going on, its unseen low corner becomes a gap; a wall that ends at the
+    rectangle adds nothing (the first test)."""
+    from components.scanning.gaps import PatchCoverage
+
+    patch = _wall_patch()
+    u1 = patch.extent_u_m[1]
+    wall = patch.model_copy(update={"extent_u_m": (patch.extent_u_m[0], u1 + 0.3)})
+    v0, v1 = patch.extent_v_m
+    cover = PatchCoverage([patch])
+    cover.add(_wall_cloud(wall, hole=(u1 + 0.05, u1 + 0.3, v0, v0 + 0.4)))
+    gaps = cover.gaps()
+    assert len(gaps) == 1
+    c, au, av = (np.array(x) for x in (patch.centroid_m, patch.axis_u, patch.axis_v))
+    uv = np.stack([(gaps[0].points - c) @ au, (gaps[0].points - c) @ av], axis=1)
+    assert uv[:, 0].min() > u1 and uv[:, 0].max() < u1 + 0.3  # beyond the rectangle, inside the wall
+    assert uv[:, 1].min() > v0 - 0.01 and uv[:, 1].max() < v0 + 0.43
+    assert 0.9 < cover.fraction() < 0.99
+    cover.add(_wall_cloud(wall))  # now seen: nothing left
+    assert cover.gaps() == [] and cover.fraction() == 1.0
+
+
 def test_gap_views_look_past_an_obstacle_the_map_knows():
     """A box stands in front of the low part of the wall: the square view is hidden, the view the
     gap planner picks sees the hole's cells from above or the side, the box's voxels not in the way."""

@@ -202,6 +202,28 @@ nodes:
     assert len(messages(out, "worker/done")) == 20
 
 
+def test_a_node_computing_without_heartbeats_is_not_taken_for_a_hang(tmp_path):
+    """A handler in one long call that holds Python's lock (a normal estimate on millions of points)
+    starves the heartbeat thread; the supervisor sees the CPU in use and waits (a stopped process,
+    using none, is killed: test_frozen_node_is_detected_by_heartbeat)."""
+    proc, out = run_mission(tmp_path, """
+name: busy
+stop_when: [counter]
+heartbeat_timeout_s: 2
+nodes:
+  - name: counter
+    component: components.demo.nodes:Counter
+    config: {rate_hz: 0.5, count: 3}
+  - name: worker
+    component: components.demo.nodes:SlowWorker
+    config: {work_s: 4.5, hold_gil: true}
+    inputs: {value: counter/value}
+""")
+    assert proc.returncode == 0, proc.stderr
+    assert len(messages(out, "worker/done")) >= 1
+    assert "not taken for hung" in proc.stderr
+
+
 def test_corrupt_and_missing_recordings_are_reported(tmp_path):
     garbage = tmp_path / "g.mcap"
     garbage.write_bytes(b"\x89MCAP0\r\n" + os.urandom(500))

@@ -119,6 +119,8 @@ class SlowWorker(Node):
     class Config(NodeConfig):
         work_s: float = Field(0.3, ge=0, le=10)
         setup_s: float = Field(0.0, ge=0, le=60, description="wall time setup takes (a node loading a model)")
+        hold_gil: bool = Field(False, description="compute instead of sleeping, never letting go of Python's "
+                               "lock (as a long native call does): its heartbeat thread cannot beat meanwhile")
 
     inputs = {"value": Scalar}
     outputs = {"done": Scalar}
@@ -127,7 +129,17 @@ class SlowWorker(Node):
         time.sleep(self.config.setup_s)  # allow-wallclock: a long setup, reads no clock
 
     def on_value(self, msg: Scalar) -> None:
-        time.sleep(self.config.work_s)  # allow-wallclock: occupies the handler, reads no clock
+        if self.config.hold_gil:
+            import sys
+
+            before = sys.getswitchinterval()
+            sys.setswitchinterval(1000.0)  # no other thread runs until this handler is done
+            end = time.perf_counter() + self.config.work_s  # allow-wallclock: busy for work_s, reads no clock
+            while time.perf_counter() < end:  # allow-wallclock: as above
+                pass
+            sys.setswitchinterval(before)
+        else:
+            time.sleep(self.config.work_s)  # allow-wallclock: occupies the handler, reads no clock
         self.publish("done", Scalar(header=msg.header, value=msg.value))
 
 

@@ -26,13 +26,17 @@ from schemas.planning import Patch, StageCommand, StageStatus, SurfacePatches
 from schemas.sensors import PointCloud
 
 
-def point_normals(points: np.ndarray, neighbours: int = 30) -> np.ndarray:
-    """Unit normals from each point's neighbourhood (Open3D: KD-tree, PCA of the k nearest)."""
+def point_normals(points: np.ndarray, neighbours: int = 30, voxel_m: float = 0.004) -> np.ndarray:
+    """Unit normals from each point's neighbourhood (Open3D: KD-tree, PCA of the k nearest), estimated
+    on a ``voxel_m`` thinning of the cloud (millions of mm-spaced points would cost tens of seconds
+    for the same answer) and handed to every point from its nearest thinned point."""
     import open3d as o3d
 
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(neighbours))
-    return np.asarray(pc.normals)
+    thin = pc.voxel_down_sample(voxel_m) if voxel_m > 0 else pc
+    thin.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(neighbours))
+    _, nearest = cKDTree(np.asarray(thin.points)).query(points, workers=2)
+    return np.asarray(thin.normals)[nearest]
 
 
 def assign(points: np.ndarray, patches: list[Patch], assign_m: float, margin_m: float,

@@ -4,7 +4,8 @@ The paper's planner rescans every cell for frontiers after every scan and names 
 weakness (Sec. III). Here the frontier set is maintained incrementally, as Keidar & Kaminka's
 frontier detection (IJRR 2014) and FUEL do: a voxel's frontier status depends only on itself and
 its 6 neighbours, so after an update only the changed voxels and their neighbours are looked at
-(``FrontierMap.update``); ``full_frontiers`` is the whole-grid scan it must always agree with
+(``FrontierMap.update``, which keeps each voxel's count of unknown neighbours so that a change
+costs a constant amount of work); ``full_frontiers`` is the whole-grid scan it must always agree with
 (``tests/test_frontiers.py``, thousands of random updates; ``bench/mapping.py`` for the speed).
 Clusters are 26-connected components (scipy.ndimage.label over the frontiers' bounding box), and
 the paper's information gain of a frontier cell is
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -37,45 +39,112 @@ def full_frontiers(state: np.ndarray, shape: tuple[int, int, int]) -> np.ndarray
     return ((s == FREE) & near_unknown).reshape(-1)
 
 
-def _neighbours_flat(flat: np.ndarray, shape: tuple[int, int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
-    """For each of the 6 directions: (positions in ``flat`` with a neighbour inside the grid, that
-    neighbour's flat index), by index arithmetic (one divmod, no unravel/ravel per direction)."""
-    nx, ny, nz = shape
-    yz, k = np.divmod(flat, nz)
-    i, j = np.divmod(yz, ny)
-    out = []
-    for stride, coord, size in ((ny * nz, i, nx), (nz, j, ny), (1, k, nz)):
-        up = np.flatnonzero(coord < size - 1)
-        down = np.flatnonzero(coord > 0)
-        out.append((up, flat[up] + stride))
-        out.append((down, flat[down] - stride))
-    return out
+def _unknown_neighbour_counts(unknown: np.ndarray) -> np.ndarray:
+    """Per voxel: how many of its 6 in-grid neighbours are unknown (3-D)."""
+    u = unknown.astype(np.uint8)
+    c = np.zeros(u.shape, np.uint8)
+    c[1:] += u[:-1]
+    c[:-1] += u[1:]
+    c[:, 1:] += u[:, :-1]
+    c[:, :-1] += u[:, 1:]
+    c[:, :, 1:] += u[:, :, :-1]
+    c[:, :, :-1] += u[:, :, 1:]
+    return c
+
+
+@numba.njit(cache=True, nogil=True)
+def _apply_changes(state, unknown, count, mask, changed, nx, ny, nz, flipped):  # pragma: no cover - compiled
+    """Written by hand (no library keeps frontiers incrementally), compiled with numba because
+    the work is a scatter of random reads and writes that numpy can only do with temporaries.
+    Pass 1: a voxel whose unknown-ness changed moves its 6 neighbours' unknown counts by one.
+    Pass 2 (after all counts are final, so no voxel flips twice): each changed voxel is
+    re-evaluated, and its neighbours too when their counts moved; frontier = free with at least
+    one unknown neighbour. Returns how many entries of ``flipped`` it filled."""
+    sy, sx = nz, ny * nz
+    moved = np.zeros(len(changed), np.bool_)
+    for idx in range(len(changed)):
+        v = changed[idx]
+        u = state[v] == UNKNOWN
+        if u == unknown[v]:
+            continue
+        unknown[v] = u
+        moved[idx] = True
+        step = 1 if u else -1
+        i, j, k = v // sx, (v // sy) % ny, v % nz
+        if i + 1 < nx:
+            count[v + sx] += step
+        if i > 0:
+            count[v - sx] += step
+        if j + 1 < ny:
+            count[v + sy] += step
+        if j > 0:
+            count[v - sy] += step
+        if k + 1 < nz:
+            count[v + 1] += step
+        if k > 0:
+            count[v - 1] += step
+    n = 0
+    for idx in range(len(changed)):
+        v = changed[idx]
+        i, j, k = v // sx, (v // sy) % ny, v % nz
+        for d in range(7 if moved[idx] else 1):
+            if d == 0:
+                w = v
+            elif d == 1:
+                if i + 1 >= nx:
+                    continue
+                w = v + sx
+            elif d == 2:
+                if i == 0:
+                    continue
+                w = v - sx
+            elif d == 3:
+                if j + 1 >= ny:
+                    continue
+                w = v + sy
+            elif d == 4:
+                if j == 0:
+                    continue
+                w = v - sy
+            elif d == 5:
+                if k + 1 >= nz:
+                    continue
+                w = v + 1
+            else:
+                if k == 0:
+                    continue
+                w = v - 1
+            now = state[w] == FREE and count[w] > 0
+            if now != mask[w]:
+                mask[w] = now
+                flipped[n] = w
+                n += 1
+    return n
 
 
 class FrontierMap:
+    """Frontier mask kept from the state changes, with per-voxel unknown-neighbour counts so a
+    change costs 6 count updates and 7 re-evaluations, independent of the map's size."""
+
     def __init__(self, spec: GridSpec):
         self.spec = spec
-        self.mask = np.zeros(spec.size, bool)
+        self.rebuild(np.full(spec.size, UNKNOWN, np.uint8))  # a new map knows nothing
 
     def update(self, state: np.ndarray, changed: np.ndarray) -> np.ndarray:
         """Re-evaluate around the voxels whose state changed; returns the voxels whose frontier
-        status flipped. Cost grows with the change, not the map: the changed voxels and their 6
-        neighbours (duplicates are evaluated twice rather than sorted away: cheaper)."""
+        status flipped, each once (counts are final before any voxel is re-evaluated)."""
+        changed = np.ascontiguousarray(changed, np.int64)
         if len(changed) == 0:
             return changed
-        shape = self.spec.shape
-        changed = np.asarray(changed, np.int64)
-        look = np.concatenate([changed] + [n for _, n in _neighbours_flat(changed, shape)])
-        unknown_near = np.zeros(len(look), bool)
-        for pos, n in _neighbours_flat(look, shape):
-            unknown_near[pos] |= state[n] == UNKNOWN
-        now = (state[look] == FREE) & unknown_near
-        was = self.mask[look]
-        self.mask[look] = now
-        return np.unique(look[now != was])
+        flipped = np.empty(7 * len(changed), np.int64)
+        n = _apply_changes(np.ascontiguousarray(state), self._unknown, self._count, self.mask, changed,
+                           *self.spec.shape, flipped)
+        return flipped[:n]
 
     def rebuild(self, state: np.ndarray) -> None:
         self.mask = full_frontiers(state, self.spec.shape)
+        self._unknown = state == UNKNOWN
+        self._count = _unknown_neighbour_counts(self._unknown.reshape(self.spec.shape)).reshape(-1).astype(np.int16)
 
     @property
     def cells(self) -> np.ndarray:

@@ -18,7 +18,7 @@ from pydantic import Field
 from components.arm.kinematics import quat_xyzw
 from components.mapping.replica import MapReplica
 from runtime.node import Node, NodeConfig
-from schemas.capture import pose_matrix
+from schemas.capture import Capture, pose_matrix
 from schemas.map import MapInfo, MapStats
 from schemas.planning import StageCommand, StageStatus
 from schemas.robot import CaptureInfo, CaptureRequest, MoveGoal, MoveResult
@@ -65,6 +65,7 @@ class StagePlanner(Node):
     optional_inputs = frozenset({"stage"})
     outputs = {"goal": MoveGoal, "capture": CaptureRequest, "status": StageStatus}
     map_id = "coarse"  # whose stats say a capture is integrated
+    waits_for_map = True  # False: a capture the mapper does not integrate (laser ranges only)
 
     def setup(self) -> None:
         self.replica: MapReplica | None = None
@@ -156,14 +157,21 @@ class StagePlanner(Node):
         self.view_failed(self.current, msg)
         self._plan()
 
-    def on_captures(self, info: CaptureInfo) -> None:
-        for s in info.sensors:  # every capture says where the sensors are (whoever asked for it)
-            self.sensor_pose[s.sensor] = pose_matrix(s.position_m, s.orientation_xyzw)
+    def on_captures(self, info: CaptureInfo | Capture) -> None:
+        """The manifest, or the joined bundle for a planner that reads the data (``inputs``)."""
+        if isinstance(info, Capture):  # every capture says where the sensors are (whoever asked for it)
+            self.sensor_pose.update({name: f.pose for name, f in info.frames.items()})
+        else:
+            self.sensor_pose.update({s.sensor: pose_matrix(s.position_m, s.orientation_xyzw) for s in info.sensors})
         self.last_joints = list(info.joints)
         if not self.active or self.awaiting != "capture" or info.capture_id != self.goal_id:
             return
         self.views += 1
         self.last_info = info
+        if not self.waits_for_map:
+            self.view_captured(self.current, info)
+            self._status("running")
+            return self._plan()
         self.awaiting = "map"
 
     def on_map_stats(self, stats: MapStats) -> None:

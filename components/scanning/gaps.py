@@ -3,16 +3,17 @@
 The tiling (``viewpoints``) covers a patch on paper; the measured cloud says what was seen: an
 obstacle in front of the surface, a view moved back or skipped, a corner that hides a strip. Each
 patch gets a grid of ``cell_m`` cells on its plane; a cell is covered once a point of the mapper's
-dense cloud lies within ``tolerance_m`` of the plane above it. The uncovered cells (the patch's
-border ring left out, where the rectangle overhangs the real edge) group into gaps
-(``scipy.ndimage.label``).
+dense cloud lies within ``tolerance_m`` of the plane above it. The region to cover starts as the
+patch's rectangle and grows where the dense cloud shows the surface going on past it
+(``PatchCoverage.expected``). Its uncovered cells group into gaps (``scipy.ndimage.label``).
 
 For each gap, candidate views look at it from around its normal (tilted by up to ``max_tilt_deg``
 at a few distances); a candidate's worth is how many of the gap's cells it would see: inside a
 cone that fits the camera's narrower field of view at any roll, within range, and not hidden
 behind an occupied voxel of the map (``visible_from``: each line of sight sampled at half a voxel,
 the last ``clearance_m`` before the surface exempt, as the surface itself is occupied). Views are
-picked greedily (the best that is reachable, then the best for what is left). Written here: the
+picked greedily (the best that is reachable, then the best for what is left; at most
+``max_ik_tries`` reachability checks a round, over all gaps). Written here: the
 set cover over a voxel map's lines of sight is specific to this planner.
 """
 from __future__ import annotations
@@ -39,56 +40,93 @@ class Gap:
 
 
 class PatchCoverage:
-    """Per chosen patch, which of its cells the dense cloud has points on."""
+    """Per chosen patch, which cells of its plane the dense cloud has points on.
 
-    def __init__(self, patches: list[Patch], cell_m: float = 0.03, tolerance_m: float = 0.04, border_cells: int = 1):
+    The segmenter's patch comes from the coarse and fine models, so its rectangle can stop short of
+    the real surface (a free end seen only obliquely in stage 1). The grid therefore spans the
+    rectangle plus ``margin_m`` on each side, and the region the scan must cover grows with what
+    the dense cloud shows: outwards over each next pair of columns (rows) that are covered along at
+    least ``support`` of the rectangle's span (less a ``border_cells`` ring, where a box overhangs
+    the real edge). A surface that goes on past the rectangle is followed by the gap rounds; beyond
+    a real edge nothing is measured, so nothing is added."""
+
+    def __init__(self, patches: list[Patch], cell_m: float = 0.03, tolerance_m: float = 0.04, border_cells: int = 1,
+                 margin_m: float = 0.45, support: float = 0.3):
         self.patches = patches
+        self.support = support
         self.cell, self.tolerance, self.border = cell_m, tolerance_m, border_cells
-        self.grids = []
+        self.pad = int(np.ceil(margin_m / cell_m))
+        self.grids, self.rects = [], []
         for p in patches:
             nu = max(1, int(np.ceil((p.extent_u_m[1] - p.extent_u_m[0]) / cell_m)))
             nv = max(1, int(np.ceil((p.extent_v_m[1] - p.extent_v_m[0]) / cell_m)))
-            self.grids.append(np.zeros((nv, nu), bool))
+            self.grids.append(np.zeros((nv + 2 * self.pad, nu + 2 * self.pad), bool))
+            self.rects.append((self.pad, self.pad + nv, self.pad, self.pad + nu))  # rows, cols of the rectangle
 
     def _axes(self, p: Patch):
         return (np.array(p.centroid_m), np.array(p.normal), np.array(p.axis_u), np.array(p.axis_v))
+
+    def _origin(self, p: Patch) -> tuple[float, float]:
+        """(u, v) of the grid's first cell corner."""
+        return p.extent_u_m[0] - self.pad * self.cell, p.extent_v_m[0] - self.pad * self.cell
 
     def add(self, points: np.ndarray) -> None:
         if not len(points):
             return
         for p, grid in zip(self.patches, self.grids):
             c, n, u, v = self._axes(p)
+            u0, v0 = self._origin(p)
             rel = points - c
             near = np.abs(rel @ n) <= self.tolerance
-            a = ((rel[near] @ u) - p.extent_u_m[0]) / self.cell
-            b = ((rel[near] @ v) - p.extent_v_m[0]) / self.cell
+            a = ((rel[near] @ u) - u0) / self.cell
+            b = ((rel[near] @ v) - v0) / self.cell
             ok = (a >= 0) & (b >= 0) & (a < grid.shape[1]) & (b < grid.shape[0])
             grid[b[ok].astype(int), a[ok].astype(int)] = True
 
-    def _inner(self, grid: np.ndarray) -> np.ndarray:
-        inner = np.zeros_like(grid)
-        k = self.border
-        if grid.shape[0] > 2 * k and grid.shape[1] > 2 * k:
-            inner[k:grid.shape[0] - k, k:grid.shape[1] - k] = True
-        return inner
+    def expected(self, k: int) -> np.ndarray:
+        """The cells patch ``k``'s scan must cover (see the class docstring)."""
+        grid, (r0, r1, c0, c1) = self.grids[k], self.rects[k]
+        r0, r1, c0, c1 = self._grown(grid, r0, r1, c0, c1)
+        out = np.zeros_like(grid)
+        b = self.border
+        if r1 - r0 > 2 * b and c1 - c0 > 2 * b:
+            out[r0 + b:r1 - b, c0 + b:c1 - b] = True
+        return out
+
+    def _grown(self, grid: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> tuple[int, int, int, int]:
+        """The rectangle pushed out, side by side, over each next column (row) of cells that the
+        dense cloud covers along at least ``support`` of the rectangle's span: a surface going on
+        shows as a band, flying pixels at an edge and the other face's cells at a corner as specks
+        or a single line."""
+        need = self.support
+        while c0 > 0 and grid[r0:r1, c0 - 1].mean() >= need and grid[r0:r1, c0 - 2 if c0 > 1 else 0].mean() >= need:
+            c0 -= 1
+        while c1 < grid.shape[1] and grid[r0:r1, c1].mean() >= need and grid[r0:r1, min(c1 + 1, grid.shape[1] - 1)].mean() >= need:
+            c1 += 1
+        while r0 > 0 and grid[r0 - 1, c0:c1].mean() >= need and grid[r0 - 2 if r0 > 1 else 0, c0:c1].mean() >= need:
+            r0 -= 1
+        while r1 < grid.shape[0] and grid[r1, c0:c1].mean() >= need and grid[min(r1 + 1, grid.shape[0] - 1), c0:c1].mean() >= need:
+            r1 += 1
+        return r0, r1, c0, c1
 
     def fraction(self) -> float:
-        """Covered share of all patches' inner cells (the planner's own measure)."""
-        inner = [self._inner(g) for g in self.grids]
-        total = sum(int(i.sum()) for i in inner)
-        return sum(int((g & i).sum()) for g, i in zip(self.grids, inner)) / total if total else 0.0
+        """Covered share of all patches' expected cells (the planner's own measure)."""
+        expected = [self.expected(k) for k in range(len(self.grids))]
+        total = sum(int(e.sum()) for e in expected)
+        return sum(int((g & e).sum()) for g, e in zip(self.grids, expected)) / total if total else 0.0
 
     def gaps(self, min_cells: int = 3) -> list[Gap]:
         out = []
-        for p, grid in zip(self.patches, self.grids):
+        for k, (p, grid) in enumerate(zip(self.patches, self.grids)):
             c, n, u, v = self._axes(p)
-            labels, count = ndimage.label(~grid & self._inner(grid))
-            for k in range(1, count + 1):
-                rows, cols = np.nonzero(labels == k)
+            u0, v0 = self._origin(p)
+            labels, count = ndimage.label(~grid & self.expected(k))
+            for lab in range(1, count + 1):
+                rows, cols = np.nonzero(labels == lab)
                 if len(rows) < min_cells:
                     continue
-                a = p.extent_u_m[0] + (cols + 0.5) * self.cell
-                b = p.extent_v_m[0] + (rows + 0.5) * self.cell
+                a = u0 + (cols + 0.5) * self.cell
+                b = v0 + (rows + 0.5) * self.cell
                 out.append(Gap(p.id, c + a[:, None] * u + b[:, None] * v, n))
         return out
 
@@ -146,7 +184,7 @@ def sees(eye: np.ndarray, target: np.ndarray, points: np.ndarray, spec: GridSpec
 
 def plan_gap_views(gaps: list[Gap], spec: GridSpec, state: np.ndarray, reachable, *, max_views: int,
                    distances_m: list[float], tilts_deg: list[float], azimuths: int, half_angle_deg: float,
-                   range_m: tuple[float, float], min_new: int = 3, max_ik_tries: int = 12) -> list[GapView]:
+                   range_m: tuple[float, float], min_new: int = 3, max_ik_tries: int = 40) -> list[GapView]:
     """Greedy cover of the gaps' cells; ``reachable(position, rotation) -> joints | None``."""
     pending = [np.ones(len(g.points), bool) for g in gaps]
     scored = []  # (gap index, eye, target, sees)
@@ -157,24 +195,23 @@ def plan_gap_views(gaps: list[Gap], spec: GridSpec, state: np.ndarray, reachable
                 scored.append((gi, eye, target, s))
     chosen: list[GapView] = []
     rejected: set[int] = set()
-    while len(chosen) < max_views:
+    tries = 0  # IK attempts this round, over all gaps: a hard gap must not starve the others
+    while len(chosen) < max_views and tries < max_ik_tries:
         gains = np.array([(s & pending[gi]).sum() if k not in rejected else -1 for k, (gi, _, _, s) in enumerate(scored)])
-        if not len(gains):
-            break
-        tries = 0
+        picked = False
         for k in np.lexsort((np.arange(len(gains)), -gains)):  # best first, ties by order
             if gains[k] < min_new or tries >= max_ik_tries:
-                return chosen
+                break
             gi, eye, target, s = scored[k]
             R = look_at(eye, target)
             tries += 1
+            rejected.add(int(k))
             if reachable(eye, R) is None:
-                rejected.add(int(k))
                 continue
             chosen.append(GapView(eye, R, gaps[gi], s))
             pending[gi] &= ~s
-            rejected.add(int(k))
+            picked = True
             break
-        else:
+        if not picked:
             break
     return chosen

@@ -52,7 +52,7 @@ class Scanner(StagePlanner):
         gap_cell_m: float = Field(0.03, gt=0.005, description="the coverage grid's cell on each patch")
         gap_min_cells: int = Field(3, ge=1, description="smaller gaps are left")
         gap_distances_m: list[float] = Field([0.5, 0.7, 0.9])
-        gap_tilts_deg: list[float] = Field([0.0, 20.0, 35.0, 50.0], description="off the patch's normal")
+        gap_tilts_deg: list[float] = Field([0.0, 20.0, 35.0, 50.0, 65.0], description="off the patch's normal")
         gap_azimuths: int = Field(8, ge=1)
 
     inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud}

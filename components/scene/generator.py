@@ -27,6 +27,7 @@ class Scene:
     screws: list[layout.Screw]
     stains: list[layout.Stain]
     cracks: list[layout.Crack]
+    distractors: list[layout.Distractor]
     obstacles: list[layout.Box]
     textures: dict[str, texture.FaceTexture]
     meshes: mesh.SceneMesh
@@ -72,12 +73,13 @@ class SceneGenerator:
         screws = layout.place_screws(self.spec, faces)
         layout.shape_terms(self.spec, faces, screws)
         stains, cracks = layout.place_anomalies(self.spec, faces, screws)
+        distractors = layout.place_distractors(self.spec, faces, screws, stains, cracks)
         obstacles = layout.place_obstacles(self.spec, faces)
-        textures = self.paint(faces, screws, stains, cracks)
+        textures = self.paint(faces, screws, stains, cracks, distractors)
         meshes, surface_meshes, screw_meshes = self.build_meshes(faces, screws, obstacles, textures)
         gt = truth.ground_truth(faces, surface_meshes, textures, screws, screw_meshes,
                                 self.spec.flatness_threshold_mm / 1000, self.spec.seed)
-        return Scene(self.spec, faces, screws, stains, cracks, obstacles, textures, meshes, gt)
+        return Scene(self.spec, faces, screws, stains, cracks, distractors, obstacles, textures, meshes, gt)
 
     # --- steps --------------------------------------------------------------------------------
     def build_faces(self) -> list[Face]:
@@ -85,10 +87,11 @@ class SceneGenerator:
         return mockup_faces(mk.corner_x_m, mk.face_y_m, mk.length_mm / 1000, mk.width_mm / 1000, mk.height_mm / 1000,
                             self.spec.corner_angle_deviation_deg)
 
-    def paint(self, faces, screws, stains, cracks) -> dict[str, texture.FaceTexture]:
+    def paint(self, faces, screws, stains, cracks, distractors) -> dict[str, texture.FaceTexture]:
         mk = self.spec.mockup
         return {f.id: texture.paint_face(f, mk.board_width_mm / 1000, screws, stains, cracks,
-                                         self.spec.screws.head_diameter_mm, mk.texture_mm_per_px, self.spec.seed)
+                                         self.spec.screws.head_diameter_mm, mk.texture_mm_per_px, self.spec.seed,
+                                         distractors)
                 for f in faces}
 
     def build_meshes(self, faces, screws, obstacles, textures):

@@ -50,6 +50,18 @@ class Crack:
 
 
 @dataclass(frozen=True)
+class Distractor:
+    """A screw-like mark painted on a face: ``kind`` nail | speck | hole."""
+
+    id: str
+    face: str
+    kind: str
+    s: float
+    t: float
+    radius_m: float
+
+
+@dataclass(frozen=True)
 class Box:
     id: str
     center: tuple[float, float, float]
@@ -165,6 +177,31 @@ def place_anomalies(spec: SceneSpec, faces: list[Face], screws: list[Screw]) -> 
         cracks.append(Crack(f"crack_{i:02d}", f.id, tuple(map(tuple, ps.tolist())), float(width)))
         taken.append((f.id, float(mid[0]), float(mid[1]), radius + 0.01))
     return stains, cracks
+
+
+def place_distractors(spec: SceneSpec, faces: list[Face], screws: list[Screw], stains: list[Stain],
+                      cracks: list[Crack]) -> list[Distractor]:
+    """Nail heads, specks and holes, anywhere on the faces clear of screws and anomalies."""
+    ds = spec.distractors
+    rng = rng_for(spec.seed, "distractors")
+    taken = [(sc.face, sc.s, sc.t, 0.03) for sc in screws] + [(st.face, st.s, st.t, 1.5 * st.radius_m) for st in stains]
+    for cr in cracks:
+        ps = np.array(cr.points)
+        taken += [(cr.face, float(x), float(y), 0.02) for x, y in ps[::3]]
+    areas = np.array([f.length_m * f.height_m for f in faces])
+    out = []
+    for kind, count, diameter in (("nail", ds.nails, ds.nail_diameter_mm), ("speck", ds.specks, ds.speck_diameter_mm),
+                                  ("hole", ds.holes, ds.hole_diameter_mm)):
+        for i in range(count):
+            for _ in range(200):
+                f = faces[rng.choice(len(faces), p=areas / areas.sum())]
+                r = rng.uniform(*diameter) / 2000
+                s, t = rng.uniform(0.04, f.length_m - 0.04), rng.uniform(0.04, f.height_m - 0.04)
+                if _free(f, s, t, r + 0.02, taken):
+                    break
+            out.append(Distractor(f"{kind}_{i:02d}", f.id, kind, float(s), float(t), float(r)))
+            taken.append((f.id, float(s), float(t), r + 0.02))
+    return out
 
 
 def place_obstacles(spec: SceneSpec, faces: list[Face]) -> list[Box]:

@@ -1,4 +1,5 @@
-"""The faces' colour textures: gypsum paper, joint compound, screw heads and surface anomalies.
+"""The faces' colour textures: gypsum paper, joint compound, screw heads, screw-like distractors
+and surface anomalies.
 
 Pixel (row, col) of a face's texture covers s = col*mm_per_px, t = height - row*mm_per_px (row 0
 is the top edge). Every anomaly is drawn from its own mask, and the masks are kept: the ground
@@ -11,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from components.scene.layout import Crack, Screw, Stain, board_edges, rng_for
+from components.scene.layout import Crack, Distractor, Screw, Stain, board_edges, rng_for
 from components.scene.surfaces import Face
 
 PAPER_RGB = np.array([214.0, 209.0, 197.0])
@@ -77,8 +78,29 @@ def crack_mask(face: Face, crack: Crack, shape: tuple[int, int], mm_per_px: floa
     return canvas.astype(bool)
 
 
+def paint_distractor(img: np.ndarray, face: Face, d: Distractor, mm_per_px: float, rng: np.random.Generator) -> None:
+    """A nail head (a plain grey disc, lighter than a screw's), a speck (a dark, ragged blot) or a
+    drilled hole (a near-black bore inside a pale torn-paper rim)."""
+    cx, cy = _to_px(face, d.s, d.t, mm_per_px)
+    c = (int(round(cx)), int(round(cy)))
+    r = max(1, int(round(d.radius_m * 1000 / mm_per_px)))
+    if d.kind == "nail":
+        shade = float(rng.uniform(105, 140))
+        cv2.circle(img, c, r, (shade, shade, shade + 4), -1, lineType=cv2.LINE_AA)
+    elif d.kind == "speck":
+        angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
+        radii = r * rng.uniform(0.55, 1.1, len(angles))
+        pts = np.stack([cx + radii * np.cos(angles), cy + radii * np.sin(angles)], axis=1)
+        dark = rng.uniform(40, 85, 3)
+        cv2.fillPoly(img, [np.round(pts).astype(np.int32)], dark.tolist(), lineType=cv2.LINE_AA)
+    else:
+        cv2.circle(img, c, int(round(1.25 * r)) + 1, (236.0, 233.0, 226.0), -1, lineType=cv2.LINE_AA)
+        cv2.circle(img, c, r, (34.0, 31.0, 29.0), -1, lineType=cv2.LINE_AA)
+
+
 def paint_face(face: Face, board_width_m: float, screws: list[Screw], stains: list[Stain], cracks: list[Crack],
-               head_diameter_mm: float, mm_per_px: float, seed: int) -> FaceTexture:
+               head_diameter_mm: float, mm_per_px: float, seed: int,
+               distractors: list[Distractor] = ()) -> FaceTexture:
     rng = rng_for(seed, f"texture:{face.id}")
     shape = _shape(face, mm_per_px)
     img = np.empty((*shape, 3), np.float32)
@@ -100,6 +122,9 @@ def paint_face(face: Face, board_width_m: float, screws: list[Screw], stains: li
         for d in ((arm, 0), (0, arm)):
             cv2.line(img, (c[0] - d[0], c[1] - d[1]), (c[0] + d[0], c[1] + d[1]), (48, 48, 52),
                      max(1, int(round(0.18 * r_head))), lineType=cv2.LINE_AA)
+    marks = rng_for(seed, f"distractors:{face.id}")  # its own stream: the stains' blotches stay put
+    for d in (d for d in distractors if d.face == face.id):
+        paint_distractor(img, face, d, mm_per_px, marks)
     masks: dict[str, np.ndarray] = {}
     for st in (st for st in stains if st.face == face.id):
         m = stain_mask(face, st, shape, mm_per_px)

@@ -6,6 +6,7 @@ defects), never the simulated truth. One overview capture with the exploration c
 of views of each nominal face with the inspection camera and the laser range finders, each at
 ``standoff_m`` in front of it, looking square at it. Each view is a :class:`MoveGoal` for the
 D415's optical frame; a capture is asked for once the arm has reached it. Done after the last view.
+With a sequencer it is the ``scan`` stage: it starts on the command and reports its end.
 """
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
 from runtime.node import Node, NodeConfig
+from schemas.planning import StageCommand, StageStatus
 from schemas.robot import CaptureInfo, CaptureRequest, MoveGoal, MoveResult
 
 
@@ -31,23 +33,32 @@ class Sweep(Node):
         rows: int = Field(3, ge=1, le=10)
         columns_per_metre: float = Field(2.0, gt=0)
         speed_scale: float = Field(0.6, gt=0, le=1)
+        faces: list[str] | None = Field(None, description="sweep only these nominal surfaces (default: all)")
+        overview: bool = Field(True, description="start with one exploration-camera view of the first face")
 
-    inputs = {"result": MoveResult, "captures": CaptureInfo}
-    outputs = {"goal": MoveGoal, "capture": CaptureRequest}
+    inputs = {"result": MoveResult, "captures": CaptureInfo, "stage": StageCommand}
+    optional_inputs = frozenset({"stage"})  # wired: a sequencer's "scan" stage, with its status at the end
+    outputs = {"goal": MoveGoal, "capture": CaptureRequest, "status": StageStatus}
 
     def setup(self) -> None:
         site = self.mission.site
         if site is None or not site.nominal_surfaces:
             raise ValueError("the sweep plans from the site's nominal_surfaces: the mission has none (site:)")
-        self.views = self._plan(site.nominal_surfaces)
+        faces = [f for f in site.nominal_surfaces if self.config.faces is None or f.id in self.config.faces]
+        if not faces:
+            raise ValueError(f"the sweep's faces {self.config.faces} are not among the site's nominal surfaces "
+                             f"{[f.id for f in site.nominal_surfaces]}")
+        self.views = self._plan(faces)
+        self.started = False
         self.index = -1
         self.failed: list[str] = []
 
     def _plan(self, faces) -> list[dict]:
         views = []
         a = faces[0]
-        pos, rot = look_at_face(a, a.length_m / 2, a.height_m / 2, self.config.overview_standoff_m)
-        views.append({"id": "overview", "frame": "kinect_optical", "pos": pos, "rot": rot, "sensors": ["kinect"]})
+        if self.config.overview:
+            pos, rot = look_at_face(a, a.length_m / 2, a.height_m / 2, self.config.overview_standoff_m)
+            views.append({"id": "overview", "frame": "kinect_optical", "pos": pos, "rot": rot, "sensors": ["kinect"]})
         for face in faces:
             cols = max(1, int(round(face.length_m * self.config.columns_per_metre)))
             for j in range(self.config.rows):
@@ -61,7 +72,14 @@ class Sweep(Node):
         return views
 
     def on_start(self) -> None:
-        self._next()
+        if not self.mission.node(self.name).sources("stage"):
+            self.started = True
+            self._next()
+
+    def on_stage(self, cmd: StageCommand) -> None:
+        if cmd.stage == "scan" and cmd.command == "start" and not self.started:
+            self.started = True
+            self._next()
 
     def _next(self) -> None:
         self.index += 1
@@ -70,7 +88,10 @@ class Sweep(Node):
             if self.failed:
                 detail += f"; failed: {', '.join(self.failed)}"
             self.log(f"sweep finished: {detail}")
-            self.done(detail)
+            self.publish("status", StageStatus(stage="scan", state="done", views=len(self.views) - len(self.failed),
+                                               attempts=len(self.views), detail=detail))
+            if not self.mission.node(self.name).sources("stage"):
+                self.done(detail)
             return
         v = self.views[self.index]
         self.publish("goal", MoveGoal(goal_id=v["id"], frame=v["frame"], position_m=tuple(v["pos"].tolist()),

@@ -1,0 +1,186 @@
+"""The screw check stage: the laser range finder on each screw the detector accepted.
+
+After the scan (the sequencer starts it), for each accepted screw in a short order (``tour``) the
+arm puts ``lrf_0``'s beam square onto the head from ``standoff_m``, then ``beside_m`` to either
+side of it along the wall (``laser``: the protrusion and the state); where the square view cannot be
+taken (an inside corner, the floor below), the beam comes from the side or from above. The wall's normal and its
+along-axis come from the chosen patch nearest the screw (the segmenter's), or from the drawn
+surface (``site.nominal_surfaces``) in a mission without segmentation. A screw whose readings are missing (no
+return, a view not reached) keeps the state ``unknown`` with the reason logged. Publishes the
+checked detections (``screws``, states and protrusions filled) and its plan of views.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from components.arm.kinematics import quat_xyzw
+from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at
+from components.planning.tour import order
+from components.screws.laser import beam_point, protrusion_mm, state
+from schemas.capture import Capture
+from schemas.header import Header
+from schemas.inspection import ScrewDetection, ScrewDetections
+from schemas.planning import Patch, SurfacePatches, View, ViewPlan
+from schemas.robot import MoveResult
+
+SIDES = ("head", "left", "right")
+
+
+def nominal_patch(i: int, face) -> Patch:
+    """A drawn surface (``site.nominal_surfaces``) as a patch: its plane and axes."""
+    n, c = face.normal, face.point(face.length_m / 2, face.height_m / 2)
+    half_u, half_v = face.length_m / 2, face.height_m / 2
+    return Patch(id=i, normal=tuple(n.tolist()), d=float(-n @ c), centroid_m=tuple(c.tolist()),
+                 axis_u=tuple(face.e_s.tolist()), axis_v=(0.0, 0.0, 1.0), extent_u_m=(-half_u, half_u),
+                 extent_v_m=(-half_v, half_v), area_m2=face.length_m * face.height_m, points=0, vertical=True)
+
+
+class ScrewChecker(StagePlanner):
+    stage = "screws"
+    waits_for_map = False
+
+    class Config(StageConfig):
+        frame: str = Field("lrf_0", description="the finder whose beam goes on the screw")
+        standoff_m: float = Field(0.25, gt=0.06, lt=1.9, description="finder to wall")
+        alternatives: list[tuple[float, float, float]] = Field(
+            [(0.25, 0.0, 25.0), (0.25, 25.0, 0.0), (0.25, -25.0, 0.0), (0.4, 30.0, 0.0), (0.4, -30.0, 0.0),
+             (0.4, 0.0, 30.0), (0.25, 25.0, 25.0), (0.25, -25.0, 25.0)],
+            description="when the square view cannot be taken (an inside corner, the floor): (standoff m, "
+                        "yaw deg about the vertical, pitch deg from above), tried in turn")
+        beside_m: float = Field(0.015, gt=0.006, description="the board readings, this far to each side")
+        loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
+        recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
+        max_views: int = Field(400, ge=1)
+
+    inputs = {**StagePlanner.inputs, "captures": Capture, "detections": ScrewDetections, "patches": SurfacePatches}
+    optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats"}
+    outputs = {**StagePlanner.outputs, "plan": ViewPlan, "screws": ScrewDetections}
+
+    def stage_setup(self) -> None:
+        self.detections: ScrewDetections | None = None
+        self.patches: list[Patch] = []
+        self.plan: list[ViewChoice] = []
+        self.record: list[View] = []
+        self.readings: dict[tuple[str, str], np.ndarray] = {}
+        self.checked: list[ScrewDetection] = []
+        self.lengths = (0.0, 0.0)
+
+    def on_detections(self, msg: ScrewDetections) -> None:
+        if self.finished:
+            return
+        self.detections = msg
+        if self.active:  # the detector's last frames may come after the stage began: check them too
+            self._add(msg.accepted)
+            if self.awaiting is None and self.plan:
+                self._plan()
+
+    def on_patches(self, msg: SurfacePatches) -> None:
+        chosen = set(msg.chosen)
+        self.patches = [p for p in msg.patches if p.id in chosen] or list(msg.patches)
+
+    def _wall_at(self, p: np.ndarray) -> Patch | None:
+        """The chosen patch (or, without a segmenter, the drawn surface) whose plane is nearest."""
+        if not self.patches and self.mission.site is not None:
+            self.patches = [nominal_patch(i, f) for i, f in enumerate(self.mission.site.nominal_surfaces)]
+        if not self.patches:
+            return None
+        return min(self.patches, key=lambda pa: abs(float(np.dot(pa.normal, p) + pa.d)))
+
+    def begin(self) -> ViewChoice | None:
+        self._add(self.detections.accepted if self.detections else [])
+        return None
+
+    def _add(self, screws: list[ScrewDetection]) -> None:
+        """Three laser views for each screw not planned yet, the screws in a short order."""
+        known = {s.id for s in self.checked}
+        new = [s.model_copy() for s in screws if s.id not in known]
+        if not new:
+            return
+        first = len(self.checked)
+        self.checked += new
+        c = self.config
+        start = self.sensor_pose.get(c.frame, np.eye(4))[:3, 3]
+        seq, length, greedy = order(np.array([s.position_m for s in new]), start)
+        self.lengths = (self.lengths[0] + length, self.lengths[1] + greedy)
+        for k in seq:
+            i = first + k
+            head = np.array(self.checked[i].position_m)
+            wall = self._wall_at(head)
+            if wall is None:
+                self.log(f"{self.checked[i].id}: no wall to measure against", "warning")
+                continue
+            n, u = np.array(wall.normal), np.array(wall.axis_u)
+            for side, offset in zip(SIDES, (0.0, -c.beside_m, c.beside_m)):
+                target = head + offset * u
+                eye = target + c.standoff_m * n
+                view = ViewChoice(eye, look_at(eye, target), ["lrf"], c.frame, f"{self.checked[i].id} {side}",
+                                  {"screw": i, "side": side, "index": len(self.record), "option": 0,
+                                   "target": target, "normal": n, "u": u}, free_roll=True)
+                self.plan.append(view)
+                self.record.append(View(id=f"screws_{len(self.record):03d}", frame=c.frame,
+                                        position_m=tuple(eye.tolist()), orientation_xyzw=quat_xyzw(view.rotation),
+                                        status="planned", detail=view.label))
+        self.log(f"{len(new)} screws to check ({len(self.checked)} in all), {len(self.plan)} laser views to go")
+        self._publish_plan()
+
+    def next_view(self) -> ViewChoice | None:
+        if self.plan:
+            return self.plan.pop(0)
+        self.stop_reason = f"{sum(s.state != 'unknown' for s in self.checked)} of {len(self.checked)} screws checked"
+        return None
+
+    def view_captured(self, view: ViewChoice, cap: Capture) -> None:
+        frame = cap.get("lrf")
+        point = beam_point(frame.ranges, self.config.frame) if frame is not None and frame.ranges else None
+        self.record[view.extra["index"]].status = "reached" if point is not None else "skipped"
+        if point is None:
+            self.record[view.extra["index"]].detail = "no laser return"
+        else:
+            self.readings[(view.extra["screw"], view.extra["side"])] = point
+            self._judge(view.extra["screw"])
+        self._publish_plan()
+
+    def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
+        """Try the beam from the next of the ``alternatives`` (the same spot); skip when none is left."""
+        k = view.extra["option"]
+        if k < len(self.config.alternatives):
+            self.plan.insert(0, self._alternative(view, k))
+            return
+        r = self.record[view.extra["index"]]
+        r.status, r.detail = "skipped", f"{result.status}: {result.detail[:80]}"
+        self._publish_plan()
+
+    def _alternative(self, view: ViewChoice, k: int) -> ViewChoice:
+        standoff, yaw, pitch = self.config.alternatives[k]
+        target, n, u = view.extra["target"], view.extra["normal"], view.extra["u"]
+        up = np.cross(u, n)
+        up = up if up[2] >= 0 else -up
+        y, p = np.radians(yaw), np.radians(pitch)
+        direction = np.cos(p) * (np.cos(y) * n + np.sin(y) * u) + np.sin(p) * up
+        eye = target + standoff * direction
+        label = f"{view.label.split(' (')[0]} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})"
+        return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame, label,
+                          {**view.extra, "option": k + 1}, free_roll=True)
+
+    def _judge(self, i: int) -> None:
+        got = [self.readings.get((i, side)) for side in SIDES]
+        if any(g is None for g in got):
+            return
+        s = self.checked[i]
+        wall = self._wall_at(np.array(s.position_m))
+        p = protrusion_mm(got[0], got[1:], np.array(wall.normal))
+        self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
+                                                                                  self.config.recessed_mm)})
+        self.log(f"{s.id}: {p:+.2f} mm -> {self.checked[i].state}")
+        self.publish("screws", ScrewDetections(header=Header(stamp_ns=self.now(), frame_id="world"),
+                                               screws=self.checked, frames=self.detections.frames,
+                                               threshold=self.detections.threshold))
+
+    def _publish_plan(self) -> None:
+        self.publish("plan", ViewPlan(stage="screws", views=self.record, path_length_m=self.lengths[0],
+                                      greedy_length_m=self.lengths[1]))
+
+    def status_extra(self) -> dict:
+        done = sum(s.state != "unknown" for s in self.checked)
+        return {"coverage": done / len(self.checked) if self.checked else None}

@@ -1,0 +1,37 @@
+"""A screw's state from the laser range finders: how far its head stands off the board.
+
+Three readings of the same finder (``lrf_0``, ±0.5 mm): one on the head, one ``beside_m`` to
+each side of it along the wall, each turned into a world point through the believed pose of that
+capture. The board's level at the screw is the mean of the two beside points, which cancels the
+wall's local slope (a bulge); the head's height above it along the wall's normal is the
+protrusion. Beyond ``loose_mm`` the screw is loose, below ``recessed_mm`` recessed (thresholds from
+the mission), else ok. Written here: no library has it.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from schemas.robot import LaserRanges
+
+
+def beam_point(ranges: LaserRanges, finder: str = "lrf_0") -> np.ndarray | None:
+    """The world point the finder's beam measured (None: no return)."""
+    k = ranges.names.index(finder)
+    d = ranges.distances_m[k]
+    if not d > 0:
+        return None
+    return np.array(ranges.origins_m[k]) + d * np.array(ranges.directions[k])
+
+
+def protrusion_mm(head: np.ndarray, beside: list[np.ndarray], normal: np.ndarray) -> float:
+    """Head above (+) / below (-) the board level the beside points give, along ``normal``."""
+    n = np.asarray(normal, float) / np.linalg.norm(normal)
+    return float(1e3 * n @ (np.asarray(head) - np.mean(beside, axis=0)))
+
+
+def state(protrusion: float, loose_mm: float, recessed_mm: float) -> str:
+    if protrusion > loose_mm:
+        return "loose"
+    if protrusion < recessed_mm:
+        return "recessed"
+    return "ok"

@@ -1,0 +1,47 @@
+"""Merging sightings across overlapping frames: one physical screw, one detection.
+
+A sighting joins the detection nearest to it within ``merge_m`` (world position from the
+believed pose; the registrar of a later stage refines positions), else starts a new one. A
+detection's probability is the mean of its sightings': a mark the CNN took for a screw in one
+frame and for something else in three stays below the threshold. Ids follow creation order, so
+they are stable as frames arrive, and the whole is a pure function of the sightings' order.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from schemas.inspection import ScrewDetection, ScrewSighting
+
+
+class ScrewMerger:
+    def __init__(self, merge_m: float = 0.015, threshold: float = 0.5):
+        self.merge_m, self.threshold = merge_m, threshold
+        self.members: list[list[ScrewSighting]] = []
+        self.centres = np.zeros((0, 3))
+
+    def add(self, sightings: list[ScrewSighting]) -> None:
+        for s in sightings:
+            if s.position_m is None:
+                continue
+            p = np.array(s.position_m)
+            k = -1
+            if len(self.centres):
+                d, i = cKDTree(self.centres).query(p)
+                k = int(i) if d <= self.merge_m else -1
+            if k < 0:
+                self.members.append([s])
+                self.centres = np.vstack([self.centres, p])
+            else:
+                self.members[k].append(s)
+                self.centres[k] = np.mean([m.position_m for m in self.members[k]], axis=0)
+
+    def detections(self) -> list[ScrewDetection]:
+        out = []
+        for i, (ms, c) in enumerate(zip(self.members, self.centres)):
+            pts = np.array([m.position_m for m in ms])
+            prob = float(np.mean([m.probability for m in ms]))
+            out.append(ScrewDetection(id=f"screw_det_{i:03d}", position_m=tuple(float(v) for v in c),
+                                      position_std_mm=float(1e3 * np.sqrt(((pts - c) ** 2).sum(axis=1).mean())),
+                                      probability=prob, sightings=len(ms), accepted=prob >= self.threshold))
+        return out

@@ -1,0 +1,42 @@
+# Screws, small and fast, for the tests (and a quick look): the fixed sweep of leg B at 0.5 m, the
+# screw detector (Hough + CNN) on every D415 frame, merged across views, then the laser check of
+# each screw found (loose / recessed / ok). The wall has two loose and two recessed screws.
+name: screws_small
+description: sweep of leg B, screw detection, laser check of each screw (lockstep)
+seed: 7
+stop_when: [sequencer]
+duration_s: 1200
+heartbeat_timeout_s: 30
+clock: {provider: sim, real_time_factor: null, lockstep: true}
+scene: {room: {obstacles: 0}, screws: {loose: 2, recessed: 2}}
+site:
+  bounds: {min_m: [-1.0, -1.5, 0.0], max_m: [6.8, 3.3, 2.9]}
+  floor_z_m: 0.0
+  track: {length_m: 5.8}
+  nominal_surfaces:
+    - {id: wall_a, start_m: [2.1, 1.6], end_m: [3.6, 1.6], height_m: 1.98}
+    - {id: wall_b, start_m: [3.6, 1.6], end_m: [3.6, 0.855], height_m: 1.98}
+robot: {}
+nodes:
+  - name: sim
+    component: components.sim.node:Sim
+    config: {d415_scale: 0.5, observable_poses: 0}
+    inputs: {trajectory: arm/trajectory, capture: [sweep/capture, screw_check/capture]}
+  - name: arm
+    component: components.arm.controller:ArmController
+    inputs: {goal: [sweep/goal, screw_check/goal], joint_states: sim/joint_states}
+  - name: sequencer
+    component: components.sequencer.node:StageSequencer
+    config: {stages: [scan, screws]}
+    inputs: {status: [sweep/status, screw_check/status]}
+  - name: sweep
+    component: components.sweep.node:Sweep
+    config: {faces: [wall_b], rows: 6, columns_per_metre: 2.7, overview: false, speed_scale: 1.0}
+    inputs: {stage: sequencer/stage, result: arm/result, captures: sim/captures}
+  - name: screws
+    component: components.screws.node:ScrewDetector
+    inputs: {capture: sim/captures}
+  - name: screw_check
+    component: components.screws.checker:ScrewChecker
+    config: {speed_scale: 1.0}
+    inputs: {stage: sequencer/stage, detections: screws/screws, result: arm/result, captures: sim/captures}

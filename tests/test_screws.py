@@ -1,0 +1,171 @@
+"""The screw detector (components/screws): Hough proposals, the Xception-style CNN and its
+training, merging across views; on crops and frames the simulator renders of scenes whose seeds
+were never used in training (components/sim/screw_dataset.TRAIN_SEEDS / VALIDATION_SEEDS)."""
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from components.screws.hough import HoughConfig, propose, radius_range
+from components.screws.model import WEIGHTS_DIR, DownBlock, MiddleBlock, SeparableConv, XceptionMini, load
+from components.sim import screw_dataset
+from components.sim.screw_dataset import TRAIN_SEEDS, VALIDATION_SEEDS
+
+UNSEEN = (20_001, 20_002, 20_003)  # scene seeds of this test only
+assert not set(UNSEEN) & set(TRAIN_SEEDS + VALIDATION_SEEDS)
+
+
+def test_hough_proposes_circles_in_the_papers_radius_range():
+    assert radius_range(720, HoughConfig()) == (5, 75) and radius_range(360, HoughConfig()) == (2, 30)
+    rng = np.random.default_rng(0)
+    img = np.clip(rng.normal(200, 3, (360, 640, 3)), 0, 255).astype(np.uint8)
+    centres = [(100, 100), (300, 200), (500, 80)]
+    for c in centres:
+        cv2.circle(img, c, 4, (90, 90, 95), -1, lineType=cv2.LINE_AA)
+    found = propose(img)
+    for c in centres:
+        assert np.min(np.hypot(found[:, 0] - c[0], found[:, 1] - c[1])) < 1.5
+
+
+def test_the_network_has_xceptions_entry_middle_and_exit_flows():
+    m = XceptionMini()
+    assert any(isinstance(b, DownBlock) for b in m.entry) and any(isinstance(b, DownBlock) for b in m.exit)
+    assert len(m.middle) >= 2 and all(isinstance(b, MiddleBlock) for b in m.middle)
+    depthwise = [c for c in m.modules() if isinstance(c, torch.nn.Conv2d) and c.groups == c.in_channels > 1]
+    assert len(depthwise) == sum(isinstance(c, SeparableConv) for c in m.modules()) >= 10
+    x = torch.randn(3, 3, 32, 32)
+    block = m.middle[0]
+    z = torch.randn(1, 96, 4, 4)
+    assert torch.allclose(block(z), block.body(z) + z)  # identity skip
+    assert m(x).shape == (3, 2)
+
+
+def test_training_runs_a_few_steps_its_loss_falls_and_it_is_deterministic(tmp_path):
+    from components.screws.train import TrainConfig, train
+
+    data = screw_dataset.build([TRAIN_SEEDS[0]], 6, 5)
+    assert data["y"].sum() >= 10 and (data["y"] == 0).sum() >= 30
+    config = TrainConfig(epochs=40, max_steps=40, batch=32, lr=3e-3, out=tmp_path / "a")
+    first = train(config, data, data, log=lambda m: None)
+    losses = first["losses"]
+    assert len(losses) == 40 and np.mean(losses[-8:]) < 0.6 * np.mean(losses[:8])
+    card = json.loads((tmp_path / "a" / "card.json").read_text())
+    assert card["training"]["steps"] == 40 and card["held_out"]["confusion"]["matrix"]
+    again = train(config.model_copy(update={"out": tmp_path / "b"}), data, data, log=lambda m: None)
+    assert again["losses"] == losses
+    a, b = (torch.load(tmp_path / d / "screw_cnn.pt", weights_only=True) for d in ("a", "b"))
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_qam_train_screws_writes_weights_and_a_card(tmp_path):
+    from conftest import qam
+
+    proc = qam("train", "screws", "--scenes", "1", "--views", "3", "--steps", "4", "--epochs", "10",
+               "--out", str(tmp_path), "--cache", "", timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    card = json.loads((tmp_path / "card.json").read_text())
+    assert card["training"]["steps"] == 4 and card["data"]["train_scene_seeds"] == [TRAIN_SEEDS[0]]
+    assert load(tmp_path / "screw_cnn.pt") is not None and "held-out accuracy" in proc.stderr
+
+
+def test_the_shipped_cnn_is_accurate_on_crops_of_scenes_it_never_saw():
+    from components.screws.train import evaluate
+
+    card = json.loads((WEIGHTS_DIR / "card.json").read_text())
+    assert set(card["data"]["train_scene_seeds"]).isdisjoint(UNSEEN)
+    assert card["held_out"]["accuracy"] >= 0.98
+    data = screw_dataset.build([UNSEEN[0]], 30, 123)
+    assert data["y"].sum() >= 60 and (data["kind"] == screw_dataset.KINDS.index("nail")).sum() >= 10
+    result = evaluate(load(), data)
+    assert result["accuracy"] >= 0.98, result
+    assert result["recall_screw"] >= 0.98, result
+
+
+def _scan(seed: int, spec_update: dict | None = None, standoff: float = 0.5, faces=("wall_b",)):
+    """Square views tiling the faces at the standoff (footprint overlap ~20 %), detector and
+    merger on each, from the true pose (the believed-pose case is the mission's)."""
+    from components.planning.stage import look_at
+    from components.scene.generator import generate
+    from components.screws.detect import FrameDetector
+    from components.screws.merge import ScrewMerger
+    from components.sim.cameras import D415, CameraUnit
+    from components.sim.render import Raycaster
+    from schemas.scene import SceneSpec
+
+    scene = generate(SceneSpec(**(spec_update or {})), seed)
+    caster = Raycaster(scene.meshes)
+    rng = np.random.default_rng(seed)
+    unit = CameraUnit.build(D415.scaled(0.5), rng, D415.width)
+    detector, merger = FrameDetector(), ScrewMerger()
+    for face in (f for f in scene.faces if f.id in faces):
+        columns = np.unique(np.minimum(np.arange(0.25, face.length_m + 0.25, 0.5), face.length_m - 0.25))
+        for s in columns:
+            for t in np.arange(0.15, face.height_m, 0.3):
+                target = face.point(s, t)
+                eye = target + standoff * face.normal
+                R = look_at(eye, target)
+                rgb, depth, _ = screw_dataset.render_d415(scene, caster, unit, eye, R, rng)
+                T = np.eye(4)
+                T[:3, :3], T[:3, 3] = R, eye
+                _, sightings = detector.detect(f"{face.id}_{s:.2f}_{t:.2f}", rgb, depth, unit.published_K,
+                                               unit.published_D, T)
+                merger.add(sightings)
+    return [s for s in scene.ground_truth.screws if s.surface in faces], scene, [d for d in merger.detections() if d.accepted]
+
+
+def test_every_screw_of_an_unseen_scene_is_found_and_nothing_else():
+    screws, scene, found = _scan(UNSEEN[1])
+    truth = np.array([s.position_m for s in screws])
+    assert len(truth) >= 10
+    got = np.array([d.position_m for d in found]).reshape(-1, 3)
+    d = np.linalg.norm(truth[:, None] - got[None], axis=2)
+    matched = d.min(axis=1) < 0.01
+    assert matched.mean() >= 0.99, f"missed {[s.id for s, m in zip(screws, matched) if not m]}"
+    false = d.min(axis=0) >= 0.01
+    assert not false.any(), f"false screws at {got[false].round(3).tolist()}"
+
+
+def test_a_wall_without_screws_yields_none_though_its_nails_specks_and_holes_remain():
+    screws, scene, found = _scan(UNSEEN[2], {"screws": {"count": 0, "loose": 0}})
+    assert not scene.ground_truth.screws and sum(d.face == "wall_b" for d in scene.distractors) >= 4
+    assert found == []
+
+
+def test_the_laser_tells_loose_recessed_and_ok_on_a_sloping_wall():
+    from components.screws.laser import beam_point, protrusion_mm, state
+    from schemas.robot import LaserRanges
+
+    n = np.array([0.0, -1.0, 0.0])
+    slope = np.array([0.0, -0.08, 0.0])  # the wall leans 8 cm per metre along x here (a bulge's flank)
+    board = lambda x: np.array([x, 1.6, 1.0]) + x * slope  # noqa: E731
+    for true_mm, expected in ((3.2, "loose"), (-1.4, "recessed"), (0.3, "ok"), (0.0, "ok")):
+        head = board(0.0) + true_mm * 1e-3 * n
+        beside = [board(-0.015), board(0.015)]
+        p = protrusion_mm(head, beside, n)
+        assert p == pytest.approx(true_mm, abs=1e-6)
+        assert state(p, 1.5, -0.6) == expected
+    ranges = LaserRanges(names=["lrf_0", "lrf_1"], distances_m=[0.25, 0.0], origins_m=[(1, 1, 1), (0, 0, 0)],
+                         directions=[(0, 1, 0), (0, 1, 0)])
+    assert np.allclose(beam_point(ranges, "lrf_0"), [1, 1.25, 1]) and beam_point(ranges, "lrf_1") is None
+
+
+def test_sightings_of_one_screw_merge_and_a_mark_seen_mostly_as_not_a_screw_is_dropped():
+    from components.screws.merge import ScrewMerger
+    from schemas.inspection import ScrewSighting
+
+    def seen(cap, p, prob):
+        return ScrewSighting(capture_id=cap, pixel=(0, 0), radius_px=3, probability=prob, position_m=p)
+
+    m = ScrewMerger(merge_m=0.015, threshold=0.5)
+    m.add([seen("a", (2.0, 1.6, 1.0), 0.97), seen("a", (2.4, 1.6, 1.0), 0.9), seen("a", (2.8, 1.6, 1.0), 0.8)])
+    m.add([seen("b", (2.003, 1.601, 1.002), 0.95), seen("b", (2.8, 1.6, 1.001), 0.1), seen("b", (3.0, 1.6, 1.0), 0.4)])
+    m.add([seen("c", (2.8, 1.599, 1.0), 0.15), seen("c", (2.4, 1.6, 1.0), 0.92)])
+    d = m.detections()
+    assert [x.sightings for x in d] == [2, 2, 3, 1]
+    assert np.allclose(d[0].position_m, (2.0015, 1.6005, 1.001)) and d[0].position_std_mm < 3
+    assert [x.accepted for x in d] == [True, True, False, False]  # (0.8 + 0.1 + 0.15) / 3 < 0.5
+    assert [x.id for x in d] == ["screw_det_000", "screw_det_001", "screw_det_002", "screw_det_003"]

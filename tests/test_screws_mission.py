@@ -1,0 +1,78 @@
+"""Screws under the runtime, whole: missions/screws_small.yaml (the sweep of leg B, the detector on
+every D415 frame, the laser check of each screw found) run once; its recording read back and
+compared with the truth the scene exported."""
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO, messages, qam
+
+MISSION = REPO / "missions" / "screws_small.yaml"
+
+
+@pytest.fixture(scope="module")
+def screws_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("screws") / "run"
+    proc = qam("run", str(MISSION), "--out", str(out), timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
+
+
+def _truth(run: Path, face: str) -> list[dict]:
+    gt = json.loads((run / "scene" / "ground_truth.json").read_text())
+    return [s for s in gt["screws"] if s["surface"] == face]
+
+
+def test_every_screw_of_the_swept_face_is_found_once_and_nothing_else(screws_run):
+    frames = messages(screws_run, "screws/frame")
+    captures = [m for m in messages(screws_run, "sim/captures") if m["capture_id"].startswith("wall_b")]
+    assert len(frames) == len(captures) >= 10 and sum(f["candidates"] for f in frames) > 0
+    found = [d for d in messages(screws_run, "screw_check/screws")[-1]["screws"] if d["accepted"]]
+    truth = _truth(screws_run, "wall_b")
+    assert len(truth) >= 10
+    d = np.linalg.norm(np.array([t["position_m"] for t in truth])[:, None] - np.array([f["position_m"] for f in found])[None], axis=2)
+    assert (d.min(axis=1) < 0.01).all(), f"missed {[t['id'] for t, m in zip(truth, d.min(axis=1)) if m >= 0.01]}"
+    assert (d.min(axis=0) < 0.01).all() and len(found) == len(truth)  # none false, none twice
+    assert max(f["sightings"] for f in found) >= 2  # overlapping frames merged
+
+
+def test_the_laser_flags_the_loose_and_recessed_screws_exactly(screws_run):
+    found = [d for d in messages(screws_run, "screw_check/screws")[-1]["screws"] if d["accepted"]]
+    truth = _truth(screws_run, "wall_b")
+    assert {t["state"] for t in truth} == {"ok", "loose", "recessed"}
+    for t in truth:
+        f = min(found, key=lambda f: np.linalg.norm(np.subtract(f["position_m"], t["position_m"])))
+        assert f["state"] == t["state"], (t, f)
+        assert abs(f["protrusion_mm"] - t["protrusion_mm"]) < 0.7, (t, f)
+    plan = messages(screws_run, "screw_check/plan")[-1]
+    assert len(plan["views"]) == 3 * len(found) and all(v["status"] == "reached" for v in plan["views"])
+    summary = {s["stage"]: s for s in messages(screws_run, "sequencer/summary")}
+    assert summary["scan"]["state"] == summary["screws"]["state"] == "done"
+
+
+def test_replay_verify_reproduces_the_detector_and_the_check(screws_run, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(screws_run, copy)
+    proc = qam("replay", str(copy), "--verify", "screws,screw_check", timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    text = proc.stdout + proc.stderr
+    for node in ("screws", "screw_check"):
+        assert f"\u2713 {node}: " in text, text[-3000:]
+
+
+def test_the_rerun_view_shows_the_screws(screws_run, tmp_path):
+    rrd = tmp_path / "run.rrd"
+    proc = qam("view", str(screws_run), "--save", str(rrd), timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    printed = subprocess.run([str(REPO / ".venv" / "bin" / "rerun"), "rrd", "print", str(rrd)],
+                             capture_output=True, text=True, timeout=300)
+    assert printed.returncode == 0, printed.stderr[-2000:]
+    paths = set(re.findall(r"(/(?:world|images)/[\w/.-]+)", printed.stdout))
+    assert "/world/screw_check/screws" in paths and "/images/sim/d415_color/screws" in paths, sorted(paths)[:60]
