@@ -33,6 +33,7 @@ bench: bootstrap
 	$(PY) bench/recorder.py --seconds 60
 	$(PY) bench/sim.py --baseline 0ec05ce
 	$(PY) bench/mapping.py --run-mission
+	$(PY) bench/detection.py
 	$(PY) bench/summary.py
 
 clean-recordings:

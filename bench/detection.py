@@ -130,6 +130,12 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=12)
     ap.add_argument("--mission", type=Path, help="a finished run of missions/explore.yaml: stage 3's capture rate")
     a = ap.parse_args()
+    if a.mission is None:  # the stage-3 run the mapping benchmark made, if it is still there
+        import json
+
+        m = (REPO / "bench" / "results" / "mapping.json")
+        run = json.loads(m.read_text()).get("mission", {}).get("run") if m.exists() else None
+        a.mission = Path(run) if run and Path(run).exists() else None
     unit, shots = frames(a.frames)
     out = {"screws": bench_screws(unit, shots), "geometry": bench_geometry()}
     if a.mission:

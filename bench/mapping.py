@@ -223,6 +223,11 @@ def stage_times(run_dir: Path) -> dict:
         from components.evaluate.geometry import evaluate
 
         out["geometry"]["vs_truth"] = evaluate(run_dir)
+    if "screws" in out:
+        from components.evaluate.screws import evaluate as evaluate_screws
+
+        r = evaluate_screws(run_dir, ["wall_a", "wall_b"])
+        out["screws"]["vs_truth"] = {k: v for k, v in r.items() if k != "screws"}
     return out
 
 

@@ -86,6 +86,9 @@ def mapping(d: dict) -> list[str]:
            f"| frontier update after a frame, {f['voxels'] / 1e6:.1f} M voxels (ms, median) "
            f"| incremental {f['incremental_ms_median']:.1f} | full scan {f['full_ms_median']:.1f} "
            f"| {f['ratio_full_over_incremental']:.2g}x (agree: {f['agree']}) |",
+           *([f"| frontier update, same frames, a larger bounded space: {g['voxels'] / 1e6:.1f} M voxels (ms, median) "
+              f"| incremental {g['incremental_ms_median']:.1f} | full scan {g['full_ms_median']:.1f} "
+              f"| {g['ratio_full_over_incremental']:.2g}x (agree: {g['agree']}) |"] if (g := d.get("frontiers_large_space")) else []),
            f"| NBV: score all {n['candidates']} candidates, {n['voxels'] / 1e6:.1f} M voxels (ms) | {n['ms_all']:.0f} "
            f"({n['ms_per_candidate']:.1f} per candidate) | – | – |", "",
            "| viewpoints | greedy: m, s | qam 2-opt + Or-opt: m, s (vs greedy) | fast-tsp 2 s: m, s (vs greedy) |",
@@ -99,7 +102,7 @@ def mapping(d: dict) -> list[str]:
     if m:
         out += ["", "| stage (missions/explore.yaml) | views | sim s | wall s | coverage (evaluator) | ended |",
                 "|---|---|---|---|---|---|"]
-        for stage in ("explore", "nbv", "segment", "scan", "geometry"):
+        for stage in ("explore", "nbv", "segment", "scan", "geometry", "screws"):
             r = m.get(stage)
             if r:
                 cov = f"{r['coverage']:.2%}" if r.get("coverage") is not None else "–"
@@ -117,12 +120,37 @@ def mapping(d: dict) -> list[str]:
             if "corner_error_deg" in g:
                 out.append(f"| corner angle | {g['corner_measured_deg']:.3f} deg | {g['corner_truth_deg']:.3f} deg "
                            f"| {g['corner_error_deg']:+.3f} deg |")
+        sc = m.get("screws", {}).get("vs_truth")
+        if sc:
+            out += ["", f"Screws vs truth: {sc['found']} of {sc['truth']} found, {len(sc['false'])} false"
+                        f" (missed: {', '.join(sc['missed']) or 'none'}), position error {sc['position_error_mm_median']:.1f} mm"
+                        f" (median); laser check: {sc['states_right']} of {sc['checked']} states right, loose "
+                        f"{sc['loose_flagged_right']} of {sc['loose_truth']} flagged, protrusion error ≤ "
+                        f"{sc['protrusion_error_mm_max']:.2f} mm."]
+    return out
+
+
+def detection(d: dict) -> list[str]:
+    s, g = d["screws"], d["geometry"]
+    out = ["**Detection** (`bench/detection.py`, one run):", "",
+           "| what | ms | note |", "|---|---|---|",
+           f"| screw detector, one {s['width']}x{s['height']} D415 frame (median of {s['frames']}) | "
+           f"{s['ms_median']['total']:.0f} | Hough {s['ms_median']['hough']:.0f}, crops {s['ms_median']['crops']:.0f}, "
+           f"CNN {s['ms_median']['cnn']:.0f}, lift {s['ms_median']['lift']:.1f}; {s['candidates_median']:.0f} candidates |",
+           f"| CNN per crop, batched (a frame's candidates at once) | {s['cnn_ms_per_crop_batched']:.2f} | one at a time: "
+           f"{s['cnn_ms_per_crop_one_by_one']:.2f} ms ({s['batching_speedup']:.1f}x) |",
+           f"| geometry detector on {g['points'] / 1e6:.1f} M dense points (once, after the scan) | {1e3 * g['s']:.0f} | |"]
+    if "stage3" in d:
+        st = d["stage3"]
+        out.append(f"| stage 3: one view (move + capture), wall | {1e3 * st['wall_s_per_view']:.0f} | keeps up: "
+                   f"{d['keeps_up']} |")
     return out
 
 
 def main() -> None:
     parts = []
-    for name, fn in (("bus", bus), ("codecs", codecs), ("recorder", recorder), ("sim", sim), ("mapping", mapping)):
+    for name, fn in (("bus", bus), ("codecs", codecs), ("recorder", recorder), ("sim", sim), ("mapping", mapping),
+                     ("detection", detection)):
         d = _load(name)
         if d is not None:
             parts.append("\n".join(fn(d)))
