@@ -149,7 +149,11 @@ class Children:
         return c.ready if c else name in self.remote_ready
 
     def wait_ready(self, names: list[str], timeout: float, stop_requested: Callable[[], bool]) -> None:
+        """Until every node named is ready. At the deadline, nodes still setting up *and using the
+        CPU* (a scene being generated on a loaded machine) get another half of the timeout; a node
+        that sits idle without becoming ready does not."""
         deadline = time.monotonic() + timeout
+        sampled: dict[str, float | None] | None = None
         while True:
             self.process_events()
             pending = [n for n in names if not self.is_ready(n)]
@@ -161,7 +165,13 @@ class Children:
                     raise Abort(f"node {n!r} exited during start-up (code {c.proc.returncode}): {self.error_of(c)}")
             if stop_requested():
                 raise Abort(None)
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if sampled is None and now > deadline - timeout / 2:
+                sampled = {n: _cpu_seconds(self.children[n]) if n in self.children else None for n in pending}
+            if now > deadline and sampled is not None and self._all_busy(pending, sampled, timeout / 2):
+                self.console.info(f"still setting up, computing: {', '.join(pending)}; waiting {timeout / 2:g} s more")
+                deadline, sampled = now + timeout / 2, None
+            elif now > deadline:
                 raise Abort(f"not ready after {timeout:.0f} s: {', '.join(pending)}"
                             + ("" if not any(p in self.remote for p in pending) else
                                " (remote nodes are started by `qam run --host NAME --join ENDPOINT`)"))
@@ -227,6 +237,14 @@ class Children:
                 c.state, c.proc = "stopped", None
                 continue
             self._on_failure(c, code)
+
+    def _all_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
+        for n in pending:
+            c, before = self.children.get(n), sampled.get(n)
+            now = _cpu_seconds(c) if c is not None and c.proc is not None else None
+            if before is None or now is None or now - before < 0.25 * window_s:
+                return False
+        return True
 
     def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
         """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a

@@ -224,6 +224,32 @@ nodes:
     assert "not taken for hung" in proc.stderr
 
 
+@pytest.mark.parametrize("computing", [True, False])
+def test_a_setup_past_the_ready_timeout_is_waited_for_only_while_it_computes(tmp_path, computing):
+    """Generating a scene on a loaded machine can outlast ``ready_timeout_s``: a node using the CPU
+    gets more time; one that sits idle is reported."""
+    proc, out = run_mission(tmp_path, f"""
+name: slowready
+stop_when: [counter]
+ready_timeout_s: 2
+nodes:
+  - name: counter
+    component: components.demo.nodes:Counter
+    config: {{rate_hz: 50, count: 5}}
+  - name: worker
+    component: components.demo.nodes:SlowWorker
+    config: {{work_s: 0.0, setup_s: 3.5, hold_gil: {str(computing).lower()}}}
+    inputs: {{value: counter/value}}
+""")
+    text = " ".join(proc.stderr.split())
+    if computing:
+        assert proc.returncode == 0, text
+        assert "still setting up, computing: worker" in text and len(messages(out, "worker/done")) == 5
+    else:
+        assert proc.returncode != 0 and "not ready after 2 s: worker" in text, text
+        assert "Traceback" not in text
+
+
 def test_corrupt_and_missing_recordings_are_reported(tmp_path):
     garbage = tmp_path / "g.mcap"
     garbage.write_bytes(b"\x89MCAP0\r\n" + os.urandom(500))

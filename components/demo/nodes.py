@@ -126,21 +126,24 @@ class SlowWorker(Node):
     outputs = {"done": Scalar}
 
     def setup(self) -> None:
-        time.sleep(self.config.setup_s)  # allow-wallclock: a long setup, reads no clock
+        self._occupy(self.config.setup_s)
 
     def on_value(self, msg: Scalar) -> None:
-        if self.config.hold_gil:
-            import sys
-
-            before = sys.getswitchinterval()
-            sys.setswitchinterval(1000.0)  # no other thread runs until this handler is done
-            end = time.perf_counter() + self.config.work_s  # allow-wallclock: busy for work_s, reads no clock
-            while time.perf_counter() < end:  # allow-wallclock: as above
-                pass
-            sys.setswitchinterval(before)
-        else:
-            time.sleep(self.config.work_s)  # allow-wallclock: occupies the handler, reads no clock
+        self._occupy(self.config.work_s)
         self.publish("done", Scalar(header=msg.header, value=msg.value))
+
+    def _occupy(self, seconds: float) -> None:
+        if not self.config.hold_gil:
+            time.sleep(seconds)  # allow-wallclock: occupies the node, reads no clock
+            return
+        import sys
+
+        before = sys.getswitchinterval()
+        sys.setswitchinterval(1000.0)  # no other thread runs until this is done
+        end = time.perf_counter() + seconds  # allow-wallclock: busy for the time, reads no clock
+        while time.perf_counter() < end:  # allow-wallclock: as above
+            pass
+        sys.setswitchinterval(before)
 
 
 class Doubler(Node):
