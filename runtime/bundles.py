@@ -5,7 +5,9 @@ by topic and seq. The joiner keeps recent parts until a manifest claims them, an
 handler once per manifest whose parts have all arrived, whichever came last (topics are not
 ordered with respect to each other). It runs inside the executor, on the messages in the order they
 were consumed, so ``qam replay --verify`` re-joins exactly as the live run did. Written here:
-message_filters joins by stamp; a capture's parts are known by identity.
+message_filters joins by stamp; a capture's parts are known by identity. A node that needs only some
+sensors' data (``Node.bundle_sensors``) is wired to their parts alone and gets the others' frames
+with their poses but without data.
 """
 from __future__ import annotations
 
@@ -17,14 +19,15 @@ MAX_PARTS_PER_TOPIC = 32
 
 
 class BundleJoiner:
-    def __init__(self, model, handler: Callable):
-        self.model, self.handler = model, handler
+    def __init__(self, model, handler: Callable, sensors: frozenset[str] | None = None):
+        self.model, self.handler, self.sensors = model, handler, sensors  # sensors: whose parts it waits for
         self.parts: dict[str, OrderedDict] = {}  # topic -> (incarnation, seq) -> message
         self.pending: list = []  # manifests still missing parts, oldest first
         self.given_up = 0
 
     def needs(self, manifest) -> list[tuple[str, int]]:
-        return [(ref.topic, ref.seq) for s in manifest.sensors for ref in s.parts.values()]
+        return [(ref.topic, ref.seq) for s in manifest.sensors if self.sensors is None or s.sensor in self.sensors
+                for ref in s.parts.values()]
 
     def add_part(self, topic: str, msg) -> None:
         box = self.parts.setdefault(topic, OrderedDict())

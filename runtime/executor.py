@@ -84,7 +84,10 @@ def input_wiring(node_cls: type[Node], spec: NodeSpec, mission: Mission) -> dict
             producer = load_component(mission.node(src).component)
             add(ref, InputSpec(label, model.manifest, "manifest", name, name))
             types = producer.port_types()
+            wanted = node_cls.bundle_sensors.get(name)
             for part in producer.bundle_parts.get(manifest, ()):
+                if wanted is not None and part.split("_")[0] not in wanted:
+                    continue  # another sensor's data: not even delivered (a part is named <sensor>_<role>)
                 add(f"{src}/{part}", InputSpec(f"{label}.{part}", types[part], "part", name, name))
     is_provider = mission.clock.provider == spec.name
     if (node_cls.timers or node_cls.uses_clock) and not is_provider:
@@ -163,7 +166,8 @@ class Executor:
                 joiner = self._joiners.get(item.bundle)
                 if joiner is None:
                     joiner = self._joiners[item.bundle] = BundleJoiner(type(self.node).inputs[item.bundle],
-                                                                       getattr(self.node, f"on_{item.bundle}"))
+                                                                       getattr(self.node, f"on_{item.bundle}"),
+                                                                       type(self.node).bundle_sensors.get(item.bundle))
                 handler = joiner.add_manifest if item.kind == "manifest" else (
                     lambda msg, t=topic, j=joiner: j.add_part(t, msg))
             self._inputs[topic] = (item.name, item.model.codec(), handler)

@@ -56,6 +56,7 @@ class Node:
     input_queues: ClassVar[dict[str, str]] = {}  # input -> "all" (default) | "latest"
     outputs: ClassVar[dict[str, type[Message]]] = {}
     bundle_parts: ClassVar[dict[str, tuple[str, ...]]] = {}  # manifest output -> the outputs it joins
+    bundle_sensors: ClassVar[dict[str, frozenset[str]]] = {}  # bundle input -> the sensors whose data it needs (default all)
     timers: ClassVar[dict[str, float]] = {}
     services: ClassVar[dict[str, tuple[type[Message], type[Message]]]] = {}
     clients: ClassVar[dict[str, tuple[type[Message], type[Message]]]] = {}

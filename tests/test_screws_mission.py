@@ -76,3 +76,19 @@ def test_the_rerun_view_shows_the_screws(screws_run, tmp_path):
     assert printed.returncode == 0, printed.stderr[-2000:]
     paths = set(re.findall(r"(/(?:world|images)/[\w/.-]+)", printed.stdout))
     assert "/world/screw_check/screws" in paths and "/images/sim/d415_color/screws" in paths, sorted(paths)[:60]
+
+
+def test_the_detector_is_wired_to_the_d415_data_alone():
+    """A bundle input can ask for some sensors' data only: the Kinect frames of exploration are not
+    even delivered to the screw detector (its frames still carry every sensor's pose)."""
+    from components.screws.checker import ScrewChecker
+    from components.screws.node import ScrewDetector
+    from runtime.executor import input_wiring
+    from runtime.mission import parse_mission
+
+    mission = parse_mission((REPO / "missions" / "explore.yaml").read_text(), "explore.yaml")
+    detector = input_wiring(ScrewDetector, mission.node("screws"), mission)
+    assert {"sim/captures", "sim/d415_color", "sim/d415_depth", "sim/d415_calibration"} <= set(detector)
+    assert not [t for t in detector if "kinect" in t or t == "sim/lrf"]
+    checker = input_wiring(ScrewChecker, mission.node("screw_check"), mission)
+    assert "sim/lrf" in checker and not [t for t in checker if "kinect" in t or "d415" in t]

@@ -55,6 +55,7 @@ class ScrewChecker(StagePlanner):
 
     inputs = {**StagePlanner.inputs, "captures": Capture, "detections": ScrewDetections, "patches": SurfacePatches}
     optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats"}
+    bundle_sensors = {"captures": frozenset({"lrf"})}  # the ranges; the cameras' frames only for their poses
     outputs = {**StagePlanner.outputs, "plan": ViewPlan, "screws": ScrewDetections}
 
     def stage_setup(self) -> None:

@@ -33,6 +33,7 @@ class ScrewDetector(Node):
                                    "(a screw head is a few pixels there: the paper's screw standoff)")
 
     inputs = {"capture": Capture}
+    bundle_sensors = {"capture": frozenset({"d415"})}  # not the Kinect frames of exploration
     outputs = {"frame": ScrewFrame, "screws": ScrewDetections}
 
     def setup(self) -> None:
