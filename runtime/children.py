@@ -149,9 +149,9 @@ class Children:
         return c.ready if c else name in self.remote_ready
 
     def wait_ready(self, names: list[str], timeout: float, stop_requested: Callable[[], bool]) -> None:
-        """Until every node named is ready. At the deadline, nodes still setting up *and using the
-        CPU* (a scene being generated on a loaded machine) get another half of the timeout; a node
-        that sits idle without becoming ready does not."""
+        """Until every node named is ready. At the deadline, while some node still setting up is
+        using the CPU (a scene being generated on a loaded machine), the start gets another half of
+        the timeout; when none is, the ones not ready are reported."""
         deadline = time.monotonic() + timeout
         sampled: dict[str, float | None] | None = None
         while True:
@@ -168,7 +168,7 @@ class Children:
             now = time.monotonic()
             if sampled is None and now > deadline - timeout / 2:
                 sampled = {n: _cpu_seconds(self.children[n]) if n in self.children else None for n in pending}
-            if now > deadline and sampled is not None and self._all_busy(pending, sampled, timeout / 2):
+            if now > deadline and sampled is not None and self._any_busy(pending, sampled, timeout / 2):
                 self.console.info(f"still setting up, computing: {', '.join(pending)}; waiting {timeout / 2:g} s more")
                 deadline, sampled = now + timeout / 2, None
             elif now > deadline:
@@ -238,13 +238,15 @@ class Children:
                 continue
             self._on_failure(c, code)
 
-    def _all_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
+    def _any_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
+        """Some pending node used a quarter of a core over the window: the start is slow, not stuck
+        (a stuck one is named once the busy ones are done)."""
         for n in pending:
             c, before = self.children.get(n), sampled.get(n)
             now = _cpu_seconds(c) if c is not None and c.proc is not None else None
-            if before is None or now is None or now - before < 0.25 * window_s:
-                return False
-        return True
+            if before is not None and now is not None and now - before >= 0.25 * window_s:
+                return True
+        return False
 
     def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
         """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a
