@@ -121,8 +121,10 @@ class Mission(_Strict):
     seed: int = Field(0, ge=0, description="the only source of randomness in the run")
     duration_s: float | None = Field(None, gt=0, description="sim-time length; null = until stop_when or Ctrl-C")
     stop_when: list[str] = Field(default_factory=list, description="nodes whose 'done' ends the mission")
-    heartbeat_timeout_s: float = Field(5.0, gt=0, description="a node silent this long (wall time) is killed")
-    ready_timeout_s: float = Field(60.0, gt=0, description="how long nodes may take to become ready")
+    heartbeat_timeout_s: float = Field(5.0, gt=0, description="a node silent this long (wall time), and not "
+                                       "using the CPU meanwhile, is killed")
+    ready_timeout_s: float = Field(60.0, gt=0, description="how long nodes may take to become ready (extended "
+                                   "while one of them is still computing)")
     bus: BusConfig = Field(default_factory=BusConfig)
     clock: ClockConfig = Field(default_factory=ClockConfig)
     recorder: RecorderConfig = Field(default_factory=RecorderConfig)
