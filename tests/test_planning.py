@@ -88,16 +88,17 @@ def test_scan_viewpoints_cover_the_patch_at_the_set_overlap_square_to_it(overlap
     views = viewpoints(patch, 0.5, overlap, 69.4, 42.5)
     assert covered_fraction(patch, views) >= 0.99
     w, h = footprint(0.5, 69.4, 42.5)
-    row_gaps, column_gaps = [], []  # centre distances of neighbours in a row / in a column
-    for a, b in itertools.combinations(views, 2):
-        du = abs((a.footprint[0] + a.footprint[1]) - (b.footprint[0] + b.footprint[1])) / 2
-        dv = abs((a.footprint[2] + a.footprint[3]) - (b.footprint[2] + b.footprint[3])) / 2
-        if dv < 1e-9 and 1e-9 < du < w:
-            row_gaps.append(du)
-        if du < 1e-9 and 1e-9 < dv < h:
-            column_gaps.append(dv)
-    assert row_gaps and column_gaps  # the wall needs several views each way
-    assert 1 - max(row_gaps) / w >= overlap - 1e-9 and 1 - max(column_gaps) / h >= overlap - 1e-9
+    centres = np.round([((a.footprint[0] + a.footprint[1]) / 2, (a.footprint[2] + a.footprint[3]) / 2)
+                        for a in views], 9)
+    rows = {v: np.sort(centres[centres[:, 1] == v, 0]) for v in np.unique(centres[:, 1])}
+    cols = {u: np.sort(centres[centres[:, 0] == u, 1]) for u in np.unique(centres[:, 0])}
+    assert len(rows) >= 2 and len(cols) >= 2  # a grid: the wall needs several views each way
+    steps_u = np.concatenate([np.diff(r) for r in rows.values()])  # neighbours in a row
+    steps_v = np.concatenate([np.diff(c) for c in cols.values()])  # neighbours in a column
+    assert len(steps_u) and len(steps_v)
+    # neighbouring footprints overlap by at least the set share of a footprint
+    assert np.all(1 - steps_u / w >= overlap - 1e-9), (steps_u, w, overlap)
+    assert np.all(1 - steps_v / h >= overlap - 1e-9), (steps_v, h, overlap)
     for vp in views:  # square to the wall, at the standoff, on its side
         assert np.allclose(vp.rotation[:, 2], [0, 1, 0]) and abs(1.6 - vp.position[1] - 0.5) < 1e-9
         assert abs(np.linalg.det(vp.rotation) - 1) < 1e-9
