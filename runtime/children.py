@@ -30,6 +30,11 @@ class Abort(Exception):
         self.message = message
 
 
+def _computed(before: float | None, now: float | None, window_s: float) -> bool:
+    """The process used at least a quarter of a core over the window: busy, not hung."""
+    return before is not None and now is not None and now - before >= 0.25 * window_s
+
+
 def _cpu_seconds(c: Child) -> float | None:
     import psutil
 
@@ -241,19 +246,15 @@ class Children:
     def _any_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
         """Some pending node used a quarter of a core over the window: the start is slow, not stuck
         (a stuck one is named once the busy ones are done)."""
-        for n in pending:
-            c, before = self.children.get(n), sampled.get(n)
-            now = _cpu_seconds(c) if c is not None and c.proc is not None else None
-            if before is not None and now is not None and now - before >= 0.25 * window_s:
-                return True
-        return False
+        return any(_computed(sampled.get(n), _cpu_seconds(self.children[n]) if n in self.children else None, window_s)
+                   for n in pending)
 
     def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
         """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a
         normal estimate on millions of points, say); such a node is using the CPU, a hung one
         (deadlocked, waiting forever) is not. Busy: it used at least a quarter of a core over the
         last half of the timeout."""
-        if cpu is None or c.cpu_s is None or cpu - c.cpu_s < 0.25 * timeout / 2:
+        if not _computed(c.cpu_s, cpu, timeout / 2):
             return False
         self.console.info(f"{c.name}: no heartbeat for {timeout:g} s, but computing "
                           f"({cpu - c.cpu_s:.1f} s of CPU in the last {timeout / 2:g} s); not taken for hung")

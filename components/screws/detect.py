@@ -15,6 +15,7 @@ import torch
 from components.screws.crops import crops, half_size_px
 from components.screws.hough import HoughConfig, propose
 from components.screws.model import WEIGHTS_DIR, load
+from components.screws.train import predict
 from schemas.inspection import ScrewSighting
 
 
@@ -47,10 +48,7 @@ class FrameDetector:
         self.hough, self.keep = hough, keep
 
     def probabilities(self, x: np.ndarray) -> np.ndarray:
-        if not len(x):
-            return np.zeros(0, np.float32)
-        with torch.no_grad():
-            return torch.softmax(self.model(torch.from_numpy(x)), dim=1)[:, 1].numpy()
+        return predict(self.model, x)
 
     def detect(self, capture_id: str, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray,
                world_from_camera: np.ndarray) -> tuple[int, list[ScrewSighting]]:

@@ -9,8 +9,6 @@ they are stable as frames arrive, and the whole is a pure function of the sighti
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
-
 from schemas.inspection import ScrewDetection, ScrewSighting
 
 
@@ -26,9 +24,9 @@ class ScrewMerger:
                 continue
             p = np.array(s.position_m)
             k = -1
-            if len(self.centres):
-                d, i = cKDTree(self.centres).query(p)
-                k = int(i) if d <= self.merge_m else -1
+            if len(self.centres):  # a few dozen screws: a plain distance is cheaper than a tree per sighting
+                d = np.linalg.norm(self.centres - p, axis=1)
+                k = int(np.argmin(d)) if d.min() <= self.merge_m else -1
             if k < 0:
                 self.members.append([s])
                 self.centres = np.vstack([self.centres, p])

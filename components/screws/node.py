@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 from pydantic import Field
 
 from components.screws.detect import FrameDetector
@@ -43,8 +44,6 @@ class ScrewDetector(Node):
         self.frames = 0
 
     def on_capture(self, cap: Capture) -> None:
-        import numpy as np
-
         f = cap.get(self.config.sensor)
         if f is None or f.color is None or f.depth is None or f.calibration is None:
             return
