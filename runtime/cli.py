@@ -69,12 +69,24 @@ def run(mission: Optional[Path] = typer.Argument(None, help="mission file (defau
 
 
 @app.command()
-def validate(mission: Path = typer.Argument(..., help="mission file")) -> None:
-    """Check a mission file (schema, components, wiring) without running it."""
+def validate(missions: list[Path] = typer.Argument(..., help="mission file(s)")) -> None:
+    """Check mission files (schema, components, wiring) without running them; every file is
+    checked and reported, the exit code is non-zero when any is invalid."""
     from runtime.mission import load_mission
 
-    m = load_mission(mission)
-    _console().info(f"{mission}: valid mission {m.name!r} with {len(m.nodes)} node(s)")
+    failed: QamError | None = None
+    for mission in missions:
+        try:
+            m = load_mission(mission)
+        except QamError as err:
+            if len(missions) == 1:
+                raise
+            _console().error(str(err))
+            failed = err
+            continue
+        _console().info(f"{mission}: valid mission {m.name!r} with {len(m.nodes)} node(s)")
+    if failed is not None:
+        raise typer.Exit(failed.exit_code)
 
 
 @schema_app.command("mission")

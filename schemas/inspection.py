@@ -185,3 +185,103 @@ class ScrewDetections(Message):
     @property
     def accepted(self) -> list[ScrewDetection]:
         return [s for s in self.screws if s.accepted]
+
+
+class AnomalyRegion(_Strict):
+    """One region of a frame's anomaly mask, as an outline in the frame's pixels (for viewers)."""
+
+    outline_px: list[tuple[float, float]] = Field(description="polygon (u, v), simplified")
+    area_mm2: float = Field(ge=0, description="on the wall, from depth and intrinsics")
+
+
+class AnomalyFrame(Message):
+    """The anomaly detector's view of one D415 capture: the regions it took for anomalies."""
+
+    schema_name = "qam.AnomalyFrame"
+    capture_id: str
+    image_topic: str = Field("", description="the colour image the pixels refer to")
+    width_px: int
+    height_px: int
+    regions: list[AnomalyRegion] = Field(default_factory=list)
+    candidates: int = Field(0, ge=0, description="dense-edge regions before the area rule")
+    light_ratio: float = Field(1.0, ge=0, description="how unevenly the wall is lit (p95/p5 of broad brightness)")
+    reliability: float = Field(1.0, ge=0, le=1, description="of this frame's 2-D evidence, from its light")
+    finder_readings: int = Field(0, ge=0, description="laser readings that corrected the stereo depth")
+
+
+class SurfaceGrid(_Strict):
+    """A surface's (s, t) raster in the world: cell (row, col) is centred on
+    origin + (col + 0.5) * px * axis_s + (height_px - row - 0.5) * px * axis_t, px = mm_per_px / 1000
+    (row 0 at the top, as the ground truth's masks)."""
+
+    surface: str
+    origin_m: Vec3 = Field(description="the (s, t) = (0, 0) corner")
+    axis_s: Vec3 = Field(description="unit, along the surface")
+    axis_t: Vec3 = Field(description="unit, up the surface")
+    normal: Vec3 = Field(description="unit, towards the inspector")
+    mm_per_px: float = Field(gt=0)
+    width_px: int = Field(gt=0)
+    height_px: int = Field(gt=0)
+
+
+class AnomalyDetection(_Strict):
+    id: str
+    kind: Literal["discoloration", "crack"]
+    surface: str
+    label: int = Field(ge=1, description="its value in the surface's label mask")
+    centroid_m: Vec3
+    area_mm2: float = Field(ge=0)
+    length_mm: float = Field(ge=0, description="longest extent along the surface")
+    mean_width_mm: float = Field(ge=0, description="area / length: a crack is a thin one")
+    frames: int = Field(ge=1, description="frames that saw it as an anomaly")
+    support: float = Field(ge=0, le=1, description="share of the frames seeing its cells that flagged them")
+    relief_share: float = Field(0.0, ge=0, le=1, description="share of it where the fused depth changes sharply")
+    belief: float = Field(1.0, ge=0, le=1, description="Dempster-Shafer Bel(defect) over its sources")
+    plausibility: float = Field(1.0, ge=0, le=1, description="1 - Bel(clear)")
+    conflict: float = Field(0.0, ge=0, le=1, description="the sources' conflict K")
+    sources: int = Field(0, ge=0, description="frames (and the relief) that gave evidence")
+    accepted: bool = Field(True, description="a defect by the detector's decision (fused, or the 2-D vote alone)")
+
+
+class VolumetricDefect(_Strict):
+    """A sharp change in the fused (stereo + laser) depth of a surface: something standing out of
+    it (+) or sunk into it (-), e.g. a loose screw head."""
+
+    id: str
+    surface: str
+    centroid_m: Vec3
+    area_mm2: float = Field(ge=0)
+    height_mm: float = Field(description="the largest departure from the smooth surface, signed")
+
+
+class AnomalyDetections(Message):
+    """Surface anomalies merged over every frame: one label mask per surface in its (s, t) grid."""
+
+    schema_name = "qam.AnomalyDetections"
+    grids: list[SurfaceGrid] = Field(default_factory=list)
+    masks_png: list[bytes] = Field(default_factory=list, description="per grid: 16-bit PNG (height_px, width_px), "
+                                   "the anomaly's label, 0 none")
+    seen_png: list[bytes] = Field(default_factory=list, description="per grid: 8-bit PNG, 1 where a frame saw the cell")
+    anomalies: list[AnomalyDetection] = Field(default_factory=list)
+    volumetric: list[VolumetricDefect] = Field(default_factory=list)
+    frames: int = Field(0, ge=0)
+    rule: str = Field("", description="the area rule used (see components.anomalies.edges)")
+    decision: str = Field("fused", description="fused (Dempster-Shafer) or 2d (the vote alone)")
+
+    @property
+    def accepted(self) -> list[AnomalyDetection]:
+        return [a for a in self.anomalies if a.accepted]
+
+    def mask(self, k: int):
+        """Grid ``k``'s label mask as a (height_px, width_px) uint16 array."""
+        return _png(self.masks_png[k])
+
+    def seen(self, k: int):
+        return _png(self.seen_png[k]) > 0
+
+
+def _png(data: bytes):
+    import cv2
+    import numpy as np
+
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)

@@ -8,7 +8,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.message import Message
 
 Vec3 = tuple[float, float, float]
-Stage = Literal["explore", "nbv", "segment", "scan", "geometry", "screws"]
+Stage = Literal["explore", "nbv", "segment", "scan", "geometry", "screws", "close_scan", "anomalies"]
 
 
 class StageCommand(Message):
@@ -48,6 +48,15 @@ class Patch(BaseModel):
     area_m2: float = Field(ge=0)
     points: int = Field(ge=0)
     vertical: bool
+
+    @classmethod
+    def of_nominal(cls, i: int, face) -> "Patch":
+        """A drawn surface (``site.nominal_surfaces``) as a patch: its plane and axes."""
+        n, c = face.normal, face.point(face.length_m / 2, face.height_m / 2)
+        half_u, half_v = face.length_m / 2, face.height_m / 2
+        return cls(id=i, normal=tuple(n.tolist()), d=float(-n @ c), centroid_m=tuple(c.tolist()),
+                   axis_u=tuple(face.e_s.tolist()), axis_v=(0.0, 0.0, 1.0), extent_u_m=(-half_u, half_u),
+                   extent_v_m=(-half_v, half_v), area_m2=face.length_m * face.height_m, points=0, vertical=True)
 
 
 class SurfacePatches(Message):

@@ -50,9 +50,20 @@ def test_line_numbers_point_at_the_offending_key():
 
 
 def test_valid_missions_validate():
-    for m in sorted((Path(__file__).parent.parent / "missions").glob("*.yaml")):
-        proc = qam("validate", str(m))
-        assert proc.returncode == 0, proc.stderr
+    missions = sorted((Path(__file__).parent.parent / "missions").glob("*.yaml"))
+    proc = qam("validate", *map(str, missions))
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.count("valid mission") + proc.stdout.count("valid mission") == len(missions)
+
+
+def test_validate_checks_every_file_and_fails_if_any_is_bad(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: bad\nnodes: [{name: x}]\n")
+    good = Path(__file__).parent.parent / "missions" / "default.yaml"
+    proc = qam("validate", str(bad), str(good))
+    assert proc.returncode == 2
+    assert "bad.yaml" in proc.stderr and "default.yaml: valid mission" in proc.stderr + proc.stdout
+    assert "Traceback" not in proc.stderr
 
 
 def test_schema_mission_prints_json_schema():

@@ -115,7 +115,7 @@ class Scanner(StagePlanner):
                     orientation_xyzw=quat_xyzw(v.rotation), patch=v.extra["patch"], status=status, detail=v.label)
 
     def _publish_plan(self) -> None:
-        self.publish("plan", ViewPlan(stage="scan", views=self.record, path_length_m=self.lengths[0],
+        self.publish("plan", ViewPlan(stage=self.stage, views=self.record, path_length_m=self.lengths[0],
                                       greedy_length_m=self.lengths[1]))
 
     def next_view(self) -> ViewChoice | None:

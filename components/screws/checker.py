@@ -27,15 +27,6 @@ from schemas.robot import MoveResult
 SIDES = ("head", "left", "right")
 
 
-def nominal_patch(i: int, face) -> Patch:
-    """A drawn surface (``site.nominal_surfaces``) as a patch: its plane and axes."""
-    n, c = face.normal, face.point(face.length_m / 2, face.height_m / 2)
-    half_u, half_v = face.length_m / 2, face.height_m / 2
-    return Patch(id=i, normal=tuple(n.tolist()), d=float(-n @ c), centroid_m=tuple(c.tolist()),
-                 axis_u=tuple(face.e_s.tolist()), axis_v=(0.0, 0.0, 1.0), extent_u_m=(-half_u, half_u),
-                 extent_v_m=(-half_v, half_v), area_m2=face.length_m * face.height_m, points=0, vertical=True)
-
-
 class ScrewChecker(StagePlanner):
     stage = "screws"
     waits_for_map = False
@@ -83,7 +74,7 @@ class ScrewChecker(StagePlanner):
     def _wall_at(self, p: np.ndarray) -> Patch | None:
         """The chosen patch (or, without a segmenter, the drawn surface) whose plane is nearest."""
         if not self.patches and self.mission.site is not None:
-            self.patches = [nominal_patch(i, f) for i, f in enumerate(self.mission.site.nominal_surfaces)]
+            self.patches = [Patch.of_nominal(i, f) for i, f in enumerate(self.mission.site.nominal_surfaces)]
         if not self.patches:
             return None
         return min(self.patches, key=lambda pa: abs(float(np.dot(pa.normal, p) + pa.d)))

@@ -15,7 +15,7 @@ from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
 from runtime.node import Node, NodeConfig
-from schemas.planning import StageCommand, StageStatus
+from schemas.planning import Stage, StageCommand, StageStatus
 from schemas.robot import CaptureInfo, CaptureRequest, MoveGoal, MoveResult
 
 
@@ -35,9 +35,12 @@ class Sweep(Node):
         speed_scale: float = Field(0.6, gt=0, le=1)
         faces: list[str] | None = Field(None, description="sweep only these nominal surfaces (default: all)")
         overview: bool = Field(True, description="start with one exploration-camera view of the first face")
+        rows_span_m: tuple[float, float] | None = Field(None, description="the rows' centres from this height on "
+                                                          "the face to that (default: rows evenly over the face)")
+        stage: Stage = Field("scan", description="the sequencer's stage it is (close_scan: the anomalies' pass)")
 
     inputs = {"result": MoveResult, "captures": CaptureInfo, "stage": StageCommand}
-    optional_inputs = frozenset({"stage"})  # wired: a sequencer's "scan" stage, with its status at the end
+    optional_inputs = frozenset({"stage"})  # wired: a sequencer's stage (config.stage), with its status at the end
     outputs = {"goal": MoveGoal, "capture": CaptureRequest, "status": StageStatus}
 
     def setup(self) -> None:
@@ -62,7 +65,7 @@ class Sweep(Node):
         for face in faces:
             cols = max(1, int(round(face.length_m * self.config.columns_per_metre)))
             for j in range(self.config.rows):
-                t = face.height_m * (j + 0.5) / self.config.rows
+                t = self._row_height(face, j)
                 order = range(cols) if j % 2 == 0 else reversed(range(cols))  # serpentine
                 for i in order:
                     s = face.length_m * (i + 0.5) / cols
@@ -71,13 +74,19 @@ class Sweep(Node):
                                   "sensors": ["d415", "lrf"]})
         return views
 
+    def _row_height(self, face, j: int) -> float:
+        rows, span = self.config.rows, self.config.rows_span_m
+        if span is None:
+            return face.height_m * (j + 0.5) / rows
+        return span[0] + (span[1] - span[0]) * (j / (rows - 1) if rows > 1 else 0.5)
+
     def on_start(self) -> None:
         if not self.mission.node(self.name).sources("stage"):
             self.started = True
             self._next()
 
     def on_stage(self, cmd: StageCommand) -> None:
-        if cmd.stage == "scan" and cmd.command == "start" and not self.started:
+        if cmd.stage == self.config.stage and cmd.command == "start" and not self.started:
             self.started = True
             self._next()
 
@@ -88,7 +97,7 @@ class Sweep(Node):
             if self.failed:
                 detail += f"; failed: {', '.join(self.failed)}"
             self.log(f"sweep finished: {detail}")
-            self.publish("status", StageStatus(stage="scan", state="done", views=len(self.views) - len(self.failed),
+            self.publish("status", StageStatus(stage=self.config.stage, state="done", views=len(self.views) - len(self.failed),
                                                attempts=len(self.views), detail=detail))
             if not self.mission.node(self.name).sources("stage"):
                 self.done(detail)

@@ -1,0 +1,54 @@
+"""Surface anomalies from D415 captures, as a list of named steps (the node, the tests and the
+benchmark all run this).
+
+Per frame: ``fused_depth`` (stereo corrected by the laser finders) -> ``creases`` (the other wall
+of an inside corner and the floor set aside) -> ``detect`` (the paper's blur, CLAHE, Canny,
+morphology, 50 cm cut, area rule) -> ``SurfaceVotes.add`` (lifted onto the surfaces' (s, t)
+grids). At the end: ``SurfaceVotes.result`` (candidates by the frames' vote, their cells and
+areas mosaicked from the best-placed frames, the 3-D relief map, Dempster-Shafer fusion).
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from components.anomalies.edges import EdgeConfig, Regions, detect
+from components.anomalies.fusion import FusionConfig
+from components.anomalies.relief import ReliefConfig, fused_depth
+from components.anomalies.surface import Surface, SurfaceVotes, creases
+from schemas.inspection import AnomalyDetections
+from schemas.planning import Patch
+from schemas.robot import LaserRanges
+
+
+class PipelineConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    edges: EdgeConfig = Field(default_factory=EdgeConfig)
+    relief: ReliefConfig = Field(default_factory=ReliefConfig)
+    fusion: FusionConfig = Field(default_factory=FusionConfig)
+    mm_per_px: float = Field(1.0, gt=0.2, le=20, description="the surfaces' (s, t) grid")
+    margin_m: float = Field(0.05, ge=0, description="the grid reaches this far past a patch's extent")
+    assign_m: float = Field(0.06, gt=0, description="a lifted pixel farther from the surface plane is not "
+                            "on it (bulges reach 3 cm)")
+    vote: float = Field(0.5, gt=0, le=1, description="a cell is a candidate where this share of its frames flagged it")
+    crack_width_mm: float = Field(12.0, gt=0, description="an anomaly thinner on average is a crack")
+
+
+class AnomalyPipeline:
+    def __init__(self, config: PipelineConfig, surfaces: list[tuple[str, Patch]]):
+        c = self.config = config
+        self.surfaces = [Surface.of_patch(name, p, c.mm_per_px, c.margin_m) for name, p in surfaces]
+        self.votes = SurfaceVotes(self.surfaces, c.assign_m, c.vote, min_area_mm2=c.edges.min_area_mm2,
+                                  crack_width_mm=c.crack_width_mm, fusion=c.fusion, relief_config=c.relief)
+
+    def add(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
+            ranges: LaserRanges | None = None) -> tuple[Regions, np.ndarray, int]:
+        """One frame: (its regions, its fused depth, the finder readings used)."""
+        fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m)
+        regions = detect(rgb, fused, K, self.config.edges, exclude=creases(fused, K))
+        self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
+                       regions.coverage)
+        return regions, fused, readings
+
+    def result(self) -> AnomalyDetections:
+        return self.votes.result(self.config.edges.rule)

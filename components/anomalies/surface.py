@@ -1,0 +1,344 @@
+"""Frames' anomaly pixels, merged on each surface's (s, t) grid (merging across views).
+
+Every wall pixel of a frame is lifted to the world by its depth, the published intrinsics and
+the believed pose, and dropped on the surface whose plane it lies on (within ``assign_m``, inside
+the extent). A cell counts the frames that saw it and the frames that flagged it (2-D), and sums
+the height of the lifted (fused stereo + laser) depth over the plane (3-D: ``relief.relief_map``). A cell is a candidate where at
+least ``vote`` of its frames flagged it (the 2-D decision: an anomaly cut by one frame's edge is
+whole in the next). Connected cells are one candidate: its area is its cells' (mm², from the
+lifted depth), its kind from its shape (a crack is long and thin: mean width = area / length
+under ``crack_width_mm``). Whether it is a defect is then the evidence's (``fusion``): each frame
+that saw it and the 3-D relief, combined by Dempster's rule.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from components.anomalies.fusion import FusionConfig, fuse
+from components.anomalies.relief import ReliefConfig, relief_map
+from schemas.inspection import AnomalyDetection, AnomalyDetections, SurfaceGrid, VolumetricDefect
+from schemas.planning import Patch
+
+
+@dataclass
+class Surface:
+    """A surface's frame and its raster (see ``SurfaceGrid``)."""
+
+    name: str
+    origin: np.ndarray
+    e_s: np.ndarray
+    e_t: np.ndarray
+    normal: np.ndarray
+    px_m: float
+    width: int
+    height: int
+
+    @classmethod
+    def of_patch(cls, name: str, patch: Patch, mm_per_px: float, margin_m: float) -> "Surface":
+        """The patch's plane, s along its horizontal axis, t up; the raster covers its extent."""
+        n, c = np.array(patch.normal), np.array(patch.centroid_m)
+        u, v = np.array(patch.axis_u), np.array(patch.axis_v)
+        (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
+        if v[2] < 0:  # t up the wall
+            v, (v0, v1) = -v, (-v1, -v0)
+        if np.cross(u, v) @ n < 0:  # (s, t, normal) right-handed, as the truth's faces
+            u, (u0, u1) = -u, (-u1, -u0)
+        origin = c + (u0 - margin_m) * u + (v0 - margin_m) * v
+        px = mm_per_px / 1000
+        width = int(np.ceil((u1 - u0 + 2 * margin_m) / px))
+        height = int(np.ceil((v1 - v0 + 2 * margin_m) / px))
+        return cls(name, origin, u, v, n, px, max(width, 1), max(height, 1))
+
+    def grid(self) -> SurfaceGrid:
+        f = lambda a: tuple(float(x) for x in a)  # noqa: E731
+        return SurfaceGrid(surface=self.name, origin_m=f(self.origin), axis_s=f(self.e_s), axis_t=f(self.e_t),
+                           normal=f(self.normal), mm_per_px=self.px_m * 1000, width_px=self.width,
+                           height_px=self.height)
+
+    def cells(self, points: np.ndarray, assign_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """(index of the points on this surface, their flat cell index)."""
+        rel = points - self.origin
+        on = np.abs(rel @ self.normal) <= assign_m
+        col = np.floor(rel @ self.e_s / self.px_m).astype(np.int64)
+        row = self.height - 1 - np.floor(rel @ self.e_t / self.px_m).astype(np.int64)
+        on &= (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
+        idx = np.flatnonzero(on)
+        return idx, row[idx] * self.width + col[idx]
+
+    def world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        s = (cols + 0.5) * self.px_m
+        t = (self.height - rows - 0.5) * self.px_m
+        return self.origin + s[:, None] * self.e_s + t[:, None] * self.e_t
+
+
+def lift_pixels(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
+                valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """World points of the ``valid`` pixels (and their flat pixel index), through the lens model."""
+    v, u = np.nonzero(valid)
+    rays = cv2.undistortPoints(np.stack([u, v], 1).astype(np.float64).reshape(-1, 1, 2), K, D).reshape(-1, 2)
+    z = depth[v, u].astype(np.float64)
+    cam = np.column_stack([rays * z[:, None], z])
+    return cam @ world_from_camera[:3, :3].T + world_from_camera[:3, 3], v * depth.shape[1] + u
+
+
+@dataclass
+class Footprint:
+    """What one frame left on one surface: the outline of the cells it could judge (its pixels away
+    from its edge), the cell its optical axis met, and the cells it flagged with the wall area
+    (mm²) its pixels there cover."""
+
+    hull: np.ndarray  # (n, 1, 2) int32, (col, row)
+    centre: tuple[float, float]  # (row, col)
+    flagged: np.ndarray  # flat indices of the cells with flagged pixels
+    flagged_mm2: np.ndarray  # per such cell: the wall area of its flagged pixels
+    majority: np.ndarray  # per such cell: most of its pixels flagged (the cell is the anomaly's)
+    reliability: float  # of its 2-D evidence (its light)
+
+    def covers(self, rows: np.ndarray, cols: np.ndarray, margin: float = 3.0) -> bool:
+        """Whether the frame saw all of the box around these cells (``margin`` cells inside its outline)."""
+        box = [(cols.min(), rows.min()), (cols.max(), rows.max()), (cols.min(), rows.max()), (cols.max(), rows.min())]
+        return min(cv2.pointPolygonTest(self.hull, (float(c), float(r)), True) for c, r in box) >= margin
+
+    def sees(self, row: float, col: float) -> bool:
+        return cv2.pointPolygonTest(self.hull, (float(col), float(row)), False) >= 0
+
+    def judges(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Which of these cells lie inside the outline of what it could judge."""
+        r0, c0 = int(rows.min()), int(cols.min())
+        local = np.zeros((int(rows.max()) - r0 + 1, int(cols.max()) - c0 + 1), np.uint8)
+        cv2.fillPoly(local, [self.hull - np.array([c0, r0], np.int32)], 1)
+        return local[rows - r0, cols - c0] > 0
+
+
+def camera_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(h, w, 3) unit normals in the camera frame, towards the camera, from the smoothed depth's
+    gradient (the other wall of an inside corner, or the floor, faces elsewhere)."""
+    z = cv2.GaussianBlur(depth.astype(np.float32), (7, 7), 0)
+    dzdu = cv2.Sobel(z, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    dzdv = cv2.Sobel(z, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    zf = np.maximum(z, 1e-3)
+    n = np.stack([dzdu * K[0, 0] / zf, dzdv * K[1, 1] / zf, -np.ones_like(z)], axis=2)
+    return n / np.linalg.norm(n, axis=2, keepdims=True)
+
+
+def creases(depth: np.ndarray, K: np.ndarray, max_angle_deg: float = 45.0, margin_mm: float = 15.0) -> np.ndarray:
+    """Pixels on or within ``margin_mm`` of surface facing more than ``max_angle_deg`` away from the
+    camera: an inside corner's other wall, the floor. Their edges and their smoothed depth there are
+    not the wall's."""
+    valid = depth > 0
+    away = valid & (-camera_normals(depth, K)[..., 2] < np.cos(np.radians(max_angle_deg)))
+    if not away.any():
+        return away
+    z = float(np.median(depth[valid])) if valid.any() else 0.4
+    r = max(1, int(round(margin_mm / (1000 * z / K[0, 0]))))
+    return cv2.dilate(away.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+
+
+def facing(depth: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray, pixel: np.ndarray) -> np.ndarray:
+    """Unit world normals (n, 3), towards the camera, at the flat ``pixel`` indices."""
+    n = camera_normals(depth, K).reshape(-1, 3)[pixel]
+    return n @ world_from_camera[:3, :3].T
+
+
+class SurfaceVotes:
+    def __init__(self, surfaces: list[Surface], assign_m: float = 0.06, vote: float = 0.5, max_normal_deg: float = 30.0,
+                 judge_margin_px: int = 12, feather_m: float = 0.3,
+                 min_area_mm2: float = 150.0, crack_width_mm: float = 12.0, fusion: FusionConfig = FusionConfig(),
+                 relief_config: ReliefConfig = ReliefConfig()):
+        self.surfaces = surfaces
+        self.fusion = fusion
+        self.cos_normal = float(np.cos(np.radians(max_normal_deg)))
+        self.judge_margin_px, self.feather_m = judge_margin_px, feather_m
+        self.assign_m, self.vote = assign_m, vote
+        self.min_area_mm2, self.crack_width_mm = min_area_mm2, crack_width_mm
+        self.seen = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
+        self.hits = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
+        self.height_sum = [np.zeros(s.width * s.height) for s in surfaces]
+        self.height_count = [np.zeros(s.width * s.height, np.uint32) for s in surfaces]
+        self.relief_config = relief_config
+        self.footprints: list[list[Footprint]] = [[] for _ in surfaces]
+        self.frames = 0
+
+    def add(self, mask: np.ndarray, valid: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray,
+            world_from_camera: np.ndarray, reliability: float = 1.0, coverage: np.ndarray | None = None) -> None:
+        """One frame: its wall pixels (``valid``, their ``depth`` the fused one) and, among them,
+        its anomaly pixels (``mask``; ``coverage``: how much of each the anomaly covers, for areas)."""
+        points, pixel = lift_pixels(depth, K, D, world_from_camera, valid)
+        flagged = mask.ravel()[pixel]
+        cover = (coverage if coverage is not None else mask).ravel()[pixel].astype(np.float64)
+        # near the edge of what a frame saw, an anomaly is cut and its edges do not close: a frame
+        # says "not an anomaly" only for the pixels at least ``judge_margin_px`` inside (it may
+        # still say "anomaly" anywhere)
+        m = self.judge_margin_px
+        judged = cv2.erode(np.pad(valid, 1).astype(np.uint8), np.ones((2 * m + 1, 2 * m + 1), np.uint8))[1:-1, 1:-1]
+        judging = judged.ravel()[pixel] > 0
+        normals = facing(depth, K, world_from_camera, pixel)
+        z = depth.ravel()[pixel]
+        pixel_mm2 = cover * (z * 1000.0) ** 2 / (K[0, 0] * K[1, 1])
+        self.frames += 1
+        for k, surface in enumerate(self.surfaces):
+            idx, cell = surface.cells(points, self.assign_m)
+            keep = normals[idx] @ surface.normal >= self.cos_normal
+            idx, cell = idx[keep], cell[keep]
+            if len(idx) < 3:
+                continue
+            on = flagged[idx]
+            # a cell is flagged by this frame when most of its pixels there are (a thin crack's
+            # edge pixels, a cell partly on it, do not widen it)
+            size = len(self.seen[k])
+            counted = judging[idx] | on
+            pixels_in = np.bincount(cell[counted], minlength=size)
+            flagged_in = np.bincount(cell[on], minlength=size)
+            hit = flagged_in * 2 > pixels_in
+            self.seen[k] += pixels_in > 0
+            self.hits[k] += hit
+            self.height_sum[k] += np.bincount(cell, weights=(points[idx] - surface.origin) @ surface.normal,
+                                              minlength=len(self.height_sum[k]))
+            self.height_count[k] += np.bincount(cell, minlength=len(self.height_count[k])).astype(np.uint32)
+            judged_cells = cell[judging[idx]]
+            if len(judged_cells) < 3:
+                judged_cells = cell
+            rows, cols = np.divmod(judged_cells, surface.width)
+            hull = cv2.convexHull(np.stack([cols, rows], 1).astype(np.int32))  # what it could judge
+            centre = self._centre(surface, world_from_camera)
+            partly = cover[idx] > 0
+            area_in = np.bincount(cell[partly], weights=pixel_mm2[idx][partly], minlength=size)
+            cells = np.flatnonzero(flagged_in | (area_in > 0))
+            self.footprints[k].append(Footprint(hull, centre, cells, area_in[cells], hit[cells], float(reliability)))
+
+    @staticmethod
+    def _centre(surface: Surface, world_from_camera: np.ndarray) -> tuple[float, float]:
+        """Where the optical axis meets the surface's plane, in (row, col)."""
+        eye, axis = world_from_camera[:3, 3], world_from_camera[:3, 2]
+        denom = axis @ surface.normal
+        lam = ((surface.origin - eye) @ surface.normal) / denom if abs(denom) > 1e-6 else 0.0
+        rel = eye + lam * axis - surface.origin
+        return surface.height - rel @ surface.e_t / surface.px_m, rel @ surface.e_s / surface.px_m
+
+    def result(self, rule: str = "") -> AnomalyDetections:
+        grids, masks, seen_out, anomalies, volumetric = [], [], [], [], []
+        for k, surface in enumerate(self.surfaces):
+            raised, residual = self.relief(k)
+            volumetric += self._volumetric(surface, raised, residual, len(volumetric))
+            seen = self.seen[k].reshape(surface.height, surface.width)
+            hits = self.hits[k].reshape(surface.height, surface.width)
+            flagged = (seen > 0) & (hits >= self.vote * np.maximum(seen, 1))
+            # a cell a frame's lifted pixels skipped (sub-pixel gaps) is not a hole in an anomaly
+            flagged = cv2.morphologyEx(flagged.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
+            # cells of one anomaly that the frames' small misregistration split are one (a crack)
+            joined = cv2.dilate(flagged.astype(np.uint8), np.ones((9, 9), np.uint8))
+            n, labels = cv2.connectedComponents(joined, connectivity=8)
+            out = np.zeros(labels.shape, np.uint16)
+            for i in range(1, n):
+                near = labels == i
+                region, area, frames = self._mask(k, surface, near, flagged & near)
+                if area < self.min_area_mm2 or not region.any():
+                    continue
+                label = int(out.max()) + 1
+                out[region & (out == 0)] = label
+                anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
+                                                self._evidence(k, surface, region, raised)))
+            grids.append(surface.grid())
+            masks.append(_png(out))
+            seen_out.append(_png((seen > 0).astype(np.uint8)))
+        return AnomalyDetections(grids=grids, masks_png=masks, seen_png=seen_out, anomalies=anomalies,
+                                 volumetric=volumetric, frames=self.frames, rule=rule, decision=self.fusion.decision)
+
+    @staticmethod
+    def _volumetric(surface: Surface, raised: np.ndarray, residual: np.ndarray, start: int) -> list[VolumetricDefect]:
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(raised.astype(np.uint8), connectivity=8)
+        out = []
+        for i in range(1, n):
+            rows, cols = np.nonzero(labels == i)
+            r = residual[rows, cols]
+            centroid = surface.world(np.array([rows.mean()]), np.array([cols.mean()]))[0]
+            out.append(VolumetricDefect(id=f"volumetric_{start + len(out):02d}", surface=surface.name,
+                                        centroid_m=tuple(float(x) for x in centroid),
+                                        area_mm2=float(len(rows) * (surface.px_m * 1000) ** 2),
+                                        height_mm=float(r[np.argmax(np.abs(r))])))
+        return out
+
+    def relief(self, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Surface ``k``'s sharp depth changes: (mask, residual mm), (height_px, width_px)."""
+        s = self.surfaces[k]
+        return relief_map(self.height_sum[k].reshape(s.height, s.width), self.height_count[k].reshape(s.height, s.width),
+                          s.px_m * 1000, self.relief_config)
+
+    def _evidence(self, k: int, surface: Surface, region: np.ndarray, raised: np.ndarray) -> dict:
+        """The candidate's sources, fused (see ``fusion``): every frame that could judge at least
+        a third of it, by the share it flagged of what it judged, and the relief over it."""
+        cells = np.flatnonzero(region.ravel())
+        rows, cols = np.divmod(cells, surface.width)
+        frames = []
+        for f in self.footprints[k]:
+            judged = f.judges(rows, cols)
+            if judged.sum() * 3 >= len(cells):
+                frames.append((float(np.isin(cells[judged], f.flagged).mean()), f.reliability))
+        relief_share = float(raised.ravel()[cells].mean())
+        m, conflict, accepted = fuse(frames, relief_share, self.fusion)
+        return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,
+                "conflict": conflict, "sources": len(frames) + 1, "accepted": accepted}
+
+    def _mask(self, k: int, surface: Surface, near: np.ndarray, voted: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """An anomaly's cells and area (mm², from the depth and intrinsics of the frames' pixels),
+        blended: each cell near it is the frames' vote, each frame weighted by how near its optical
+        axis it saw the cell (``feather_m``: near a frame's edge an anomaly is cut and its outline
+        least sure), and its area the same weighting of the frames' flagged wall area there. The
+        plain vote only said where to look."""
+        rows, cols = np.nonzero(near)
+        r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        h, w = r1 - r0, c1 - c0
+        near_cells = np.flatnonzero(near.ravel())
+        frames = [f for f in self.footprints[k] if np.isin(near_cells, f.flagged).any() or f.sees(rows.mean(), cols.mean())]
+        if not frames:
+            return voted, float(voted.sum()) * (surface.px_m * 1000) ** 2, 0
+        yes, total, area = np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w))
+        rr, cc = np.mgrid[r0:r1, c0:c1]
+        reach = self.feather_m / surface.px_m
+        for f in frames:
+            inside = np.zeros((h, w), np.uint8)
+            cv2.fillPoly(inside, [f.hull - np.array([c0, r0], np.int32)], 1)
+            weight = np.clip(1.0 - np.hypot(rr - f.centre[0], cc - f.centre[1]) / reach, 0.05, 1.0) * (inside > 0)
+            said, mm2 = np.zeros((h, w)), np.zeros((h, w))
+            fr, fc = np.divmod(f.flagged, surface.width)
+            here = (fr >= r0) & (fr < r1) & (fc >= c0) & (fc < c1)
+            said[fr[here] - r0, fc[here] - c0] = f.majority[here]
+            mm2[fr[here] - r0, fc[here] - c0] = f.flagged_mm2[here]
+            yes += weight * said
+            area += weight * mm2
+            total += weight
+        local_near = near[r0:r1, c0:c1]
+        judged = total > 0
+        answer = judged & (yes >= self.vote * total) & local_near
+        region = np.zeros(near.shape, bool)
+        region[r0:r1, c0:c1] = answer
+        cell_area = np.where(judged, area / np.maximum(total, 1e-9), 0.0)
+        flagging = sum(np.isin(near_cells, f.flagged).any() for f in frames)
+        return region, float(cell_area[local_near].sum()), int(flagging)
+
+    @staticmethod
+    def _length_mm(surface: Surface, rows: np.ndarray, cols: np.ndarray) -> float:
+        (_, _), (w, h), _ = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))
+        return (max(w, h) + 1) * surface.px_m * 1000
+
+    def _describe(self, surface: Surface, region: np.ndarray, label: int, area: float, seen: np.ndarray,
+                  hits: np.ndarray, index: int, frames: int, evidence: dict) -> AnomalyDetection:
+        rows, cols = np.nonzero(region)
+        length = self._length_mm(surface, rows, cols)
+        width = area / max(length, 1e-9)
+        centroid = surface.world(np.array([rows.mean()]), np.array([cols.mean()]))[0]
+        support = float(hits[region].sum() / max(seen[region].sum(), 1))
+        kind = "crack" if width < self.crack_width_mm else "discoloration"
+        return AnomalyDetection(id=f"anomaly_{index:02d}", kind=kind, surface=surface.name, label=label,
+                                centroid_m=tuple(float(x) for x in centroid), area_mm2=area, length_mm=float(length),
+                                mean_width_mm=float(width), frames=max(frames, 1), support=min(support, 1.0),
+                                **evidence)
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", image)
+    assert ok, "PNG encoding of a label mask cannot fail"
+    return data.tobytes()

@@ -1,0 +1,149 @@
+"""The surface-anomaly detector against the truth: per anomaly mask IoU and area, misses and false ones.
+
+The last ``qam.AnomalyDetections`` of a run (its surfaces' (s, t) grids and label masks) is
+compared with the scene's truth masks (``scene/masks/<face>.png``, the texture's own pixels): each
+truth pixel is carried to the world on its true face (the scene is rebuilt from
+``scene/scene_spec.json``: the evaluator is a truth-holder) and dropped into the detector's grid
+whose plane it lies on, so the two are compared cell by cell in the detector's raster, whatever
+frame the robot chose for its surfaces. A truth anomaly counts when the detector's frames saw at
+least half of it. Its detection is the union of the detected anomalies overlapping it (one split
+in two is still measured whole): IoU = |T ∩ D| / |T ∪ D|, area error = detected / true - 1 (both
+areas as each side states them); beside the IoU, one with a 2 mm tolerance (``tolerant_iou``): a
+crack 2 mm wide is halved by the believed poses' ~1 mm error, which registration (next issue)
+may reduce. A detection overlapping no truth anomaly is false.
+
+    python -m components.evaluate.anomalies RUN_DIR [TOPIC]
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from components.anomalies.surface import Surface
+from runtime.recording import Recording
+from schemas.inspection import AnomalyDetections, InspectionReport
+from schemas.scene import SceneSpec
+
+
+def detections(run_dir: Path, topic: str = "anomalies/anomalies") -> AnomalyDetections | None:
+    last = None
+    with Recording(run_dir) as rec:
+        for m in rec.messages(topics=[topic]):
+            last = AnomalyDetections.codec().decode(m.data)
+    return last
+
+
+def _surface(grid) -> Surface:
+    return Surface(grid.surface, np.array(grid.origin_m), np.array(grid.axis_s), np.array(grid.axis_t),
+                   np.array(grid.normal), grid.mm_per_px / 1000, grid.width_px, grid.height_px)
+
+
+def truth_faces(run_dir: Path) -> list[tuple]:
+    """(face, label image, labels, mm_per_px) of every surface with anomalies, from a run's scene."""
+    from components.scene.generator import generate
+
+    scene_dir = Path(run_dir) / "scene"
+    truth = InspectionReport.model_validate_json((scene_dir / "ground_truth.json").read_text())
+    scene = generate(SceneSpec.model_validate_json((scene_dir / "scene_spec.json").read_text()))
+    return [(scene.face(rep.id), cv2.imread(str(scene_dir / rep.anomaly_mask.path), cv2.IMREAD_UNCHANGED),
+             rep.anomaly_mask.labels, rep.anomaly_mask.mm_per_px)
+            for rep in truth.surfaces if rep.anomaly_mask is not None and rep.anomaly_mask.labels]
+
+
+def truth_in_grids(faces: list[tuple], grids, assign_m: float = 0.05) -> list[dict[str, np.ndarray]]:
+    """Per detector grid: truth anomaly id -> bool cell mask (a cell is the anomaly's where at least
+    half the truth pixels falling in it are)."""
+    surfaces = [_surface(g) for g in grids]
+    out: list[dict[str, np.ndarray]] = [{} for _ in surfaces]
+    for face, labels, ids, mm_per_px in faces:
+        px = mm_per_px / 1000
+        s_all, t_all = np.meshgrid((np.arange(labels.shape[1]) + 0.5) * px,
+                                   face.height_m - (np.arange(labels.shape[0]) + 0.5) * px)
+        every = face.point(s_all, t_all).reshape(-1, 3)
+        flat = labels.ravel()
+        for k, surf in enumerate(surfaces):
+            if abs(surf.normal @ face.normal) < np.cos(np.radians(15)):
+                continue
+            idx, cell = surf.cells(every, assign_m)
+            if not len(idx):
+                continue
+            per_cell = np.bincount(cell, minlength=surf.width * surf.height)
+            for anomaly_id, label in ids.items():
+                mine = flat[idx] == label
+                count = np.bincount(cell[mine], minlength=surf.width * surf.height)
+                m = (count > 0) & (count * 2 >= per_cell)
+                if m.any():
+                    out[k][anomaly_id] = m.reshape(surf.height, surf.width)
+    return out
+
+
+def evaluate(run_dir: Path, topic: str = "anomalies/anomalies", min_seen: float = 0.5, decision: str | None = None) -> dict:
+    run_dir = Path(run_dir)
+    dets = detections(run_dir, topic)
+    if dets is None:
+        raise ValueError(f"{run_dir}: no {topic} in the recording (was the anomalies stage run?)")
+    truth = InspectionReport.model_validate_json((run_dir / "scene" / "ground_truth.json").read_text())
+    return compare(dets, truth, truth_faces(run_dir), min_seen, decision)
+
+
+def tolerant_iou(T: np.ndarray, D: np.ndarray, tolerance_px: float) -> float:
+    """IoU where a cell within ``tolerance_px`` of the other mask counts as matching (the
+    tolerance of crack-segmentation benchmarks, e.g. CrackForest's 2-5 pixels): the share of both
+    masks' cells that lie near the other one."""
+    if not T.any() and not D.any():
+        return 1.0
+    near_T = cv2.distanceTransform((~T).astype(np.uint8), cv2.DIST_L2, 5) <= tolerance_px
+    near_D = cv2.distanceTransform((~D).astype(np.uint8), cv2.DIST_L2, 5) <= tolerance_px
+    return float(((near_T & D).sum() + (near_D & T).sum()) / max(T.sum() + D.sum(), 1))
+
+
+def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple], min_seen: float = 0.5,
+            decision: str | None = None, tolerance_mm: float = 2.0) -> dict:
+    """``decision``: None, the detector's own (its ``accepted``); "2d", every candidate of the 2-D vote."""
+    if decision == "2d":
+        dets = dets.model_copy(update={"anomalies": [a.model_copy(update={"accepted": True}) for a in dets.anomalies]})
+    kinds = {a.id: a.kind for a in truth.anomalies}
+    true_area = {a.id: a.area_mm2 for a in truth.anomalies}
+    rows, used = [], set()
+    for k, (grid, truth_masks) in enumerate(zip(dets.grids, truth_in_grids(faces, dets.grids))):
+        labels, seen = dets.mask(k), dets.seen(k)
+        mine = [a for a in dets.accepted if a.surface == grid.surface]
+        for anomaly_id, T in truth_masks.items():
+            seen_share = float(seen[T].mean())
+            if seen_share < min_seen:
+                continue
+            over = [a for a in mine if (labels[T] == a.label).any()]
+            used.update(a.id for a in over)
+            D = np.isin(labels, [a.label for a in over])
+            iou = float((T & D).sum() / max((T | D).sum(), 1))
+            near = tolerant_iou(T, D, tolerance_mm / grid.mm_per_px)
+            area = sum(a.area_mm2 for a in over)
+            rows.append({"truth": anomaly_id, "kind_truth": kinds.get(anomaly_id), "surface": grid.surface,
+                         "detections": [a.id for a in over], "kinds": [a.kind for a in over], "iou": iou,
+                         f"iou_{tolerance_mm:g}mm": near,
+                         "area_truth_mm2": true_area.get(anomaly_id), "area_mm2": area,
+                         "area_error": area / true_area[anomaly_id] - 1 if over else -1.0, "seen": seen_share})
+    false = [a.id for a in dets.accepted if a.id not in used]
+    found = [r for r in rows if r["detections"]]
+    return {"rule": dets.rule, "frames": dets.frames, "truth": len(rows), "found": len(found),
+            "missed": [r["truth"] for r in rows if not r["detections"]], "false": false,
+            "kinds_right": sum(r["kinds"] and all(k == r["kind_truth"] for k in r["kinds"]) for r in found),
+            "iou_min": min((r["iou"] for r in found), default=None),
+            f"iou_{tolerance_mm:g}mm_min": min((r[f"iou_{tolerance_mm:g}mm"] for r in found), default=None),
+            "area_error_max": max((abs(r["area_error"]) for r in found), default=None),
+            "area_truth_mm2": sum(r["area_truth_mm2"] for r in rows),
+            "area_mm2": sum(a.area_mm2 for a in dets.accepted), "decision": decision or dets.decision, "anomalies": rows}
+
+
+def main() -> None:
+    import sys
+
+    r = evaluate(Path(sys.argv[1]), *(sys.argv[2:3]))
+    print(json.dumps(r, indent=1))
+
+
+if __name__ == "__main__":
+    main()
