@@ -114,6 +114,12 @@ class RerunLogger:
             self._screw_frame(msg)
         elif name == "qam.ScrewDetections":
             self._screws(topic, msg)
+        elif name == "qam.AnomalyFrame" and msg.image_topic:
+            self.rr.log(f"/images/{msg.image_topic}/anomalies", rr.LineStrips2D(
+                [r.outline_px + r.outline_px[:1] for r in msg.regions], colors=[230, 40, 200],
+                labels=[f"{r.area_mm2:,.0f} mm²" for r in msg.regions]))
+        elif name == "qam.AnomalyDetections":
+            self._anomalies(topic, msg)
         elif name == "qam.StageStatus":
             self.rr.log("/logs/stages", rr.TextLog(f"{msg.stage} {msg.state}: {msg.views} views"
                                                    + (f" ({msg.detail})" if msg.detail else ""),
@@ -223,6 +229,25 @@ class RerunLogger:
             [d.position_m for d in shown], radii=0.008, colors=[colours[d.state] for d in shown],
             labels=[d.id + (f" {d.state} {d.protrusion_mm:+.1f} mm" if d.protrusion_mm is not None else "")
                     for d in shown]))
+
+    def _anomalies(self, topic: str, msg) -> None:
+        """Each anomaly's cells where the robot believes they are (accepted: magenta crack, orange
+        discoloration; rejected by fusion: grey), and the volumetric defects."""
+        colours = {"crack": [230, 40, 200], "discoloration": [240, 150, 30]}
+        for k, grid in enumerate(msg.grids):
+            labels = msg.mask(k)
+            o, e_s, e_t = (np.array(v) for v in (grid.origin_m, grid.axis_s, grid.axis_t))
+            px = grid.mm_per_px / 1000
+            for a in (a for a in msg.anomalies if a.surface == grid.surface):
+                rows, cols = np.nonzero(labels == a.label)
+                pts = o + ((cols + 0.5) * px)[:, None] * e_s + ((grid.height_px - rows - 0.5) * px)[:, None] * e_t
+                self.rr.log(f"/world/{topic}/{a.id}", rr.Points3D(
+                    pts[:: max(1, len(pts) // 20000)], radii=px / 2,
+                    colors=colours[a.kind] if a.accepted else [150, 150, 150]))
+        if msg.volumetric:
+            self.rr.log(f"/world/{topic}/volumetric", rr.Points3D(
+                [v.centroid_m for v in msg.volumetric], radii=0.006, colors=[60, 200, 240],
+                labels=[f"{v.id} {v.height_mm:+.1f} mm" for v in msg.volumetric]))
 
     def _numbers(self, topic: str, obj: dict) -> None:
         for k, v in obj.items():

@@ -34,6 +34,8 @@ class EdgeConfig(BaseModel):
     canny: tuple[float, float] = Field((20.0, 50.0), description="hysteresis thresholds, at least")
     canny_adaptive: tuple[float, float] = Field((2.5, 5.0), description="... and at least these multiples of the "
                                                 "frame's median gradient (a dim frame's CLAHE lifts the grain)")
+    canny_max: tuple[float, float] = Field((35.0, 70.0), description="... but no more (a brightly lit stain's own "
+                                           "blotches raise the median; its rim must still be found)")
     close_mm: float = Field(14.0, gt=0, description="morphological closing that joins dense edges, on the wall")
     open_mm: float = Field(1.5, ge=0, description="opening after it: lone edge pixels out")
     max_depth_m: float = Field(0.5, gt=0, description="pixels farther are not on the wall (paper: 50 cm)")
@@ -43,7 +45,7 @@ class EdgeConfig(BaseModel):
     colour_delta: float = Field(7.0, gt=0, description="refine: Lab distance from the board's colour")
     thin_mm: float = Field(15.0, gt=0, description="refine: regions thinner on average (cracks) are narrowed to "
                            "their colour; wider ones (stains) are their filled dense-edge region")
-    even_light: float = Field(1.6, gt=1, description="a frame whose broad brightness varies less (p95/p5) is "
+    even_light: float = Field(1.6, gt=1, description="a frame whose broad brightness varies less (p99/p1) is "
                               "evenly lit: fully reliable")
     harsh_light: float = Field(3.0, gt=1, description="... and this much or more: a shadowed frame, least reliable")
     least_reliable: float = Field(0.2, ge=0, le=1)
@@ -79,7 +81,7 @@ def dense_edges(rgb: np.ndarray, cfg: EdgeConfig, px_mm: float) -> np.ndarray:
     equalised = clahe.apply(blurred)
     gradient = np.abs(cv2.Sobel(equalised, cv2.CV_32F, 1, 0)) + np.abs(cv2.Sobel(equalised, cv2.CV_32F, 0, 1))
     median = float(np.median(gradient))
-    low, high = (max(c, k * median) for c, k in zip(cfg.canny, cfg.canny_adaptive))
+    low, high = (min(max(c, k * median), top) for c, k, top in zip(cfg.canny, cfg.canny_adaptive, cfg.canny_max))
     edges = cv2.Canny(equalised, low, high)
     close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (_odd(cfg.close_mm / px_mm),) * 2)
     covered = cv2.morphologyEx(edges, cv2.MORPH_CLOSE, close)
@@ -144,21 +146,21 @@ def detect(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: EdgeConfig,
     if cfg.refine and mask.any():
         mask, coverage = _coverage(rgb, labels, chosen + 1, covered, valid, cfg.colour_delta,
                                    cfg.thin_mm / px_mm)
-    ratio = light_ratio(rgb, valid & ~covered)
+    ratio = light_ratio(rgb, valid)  # with the regions: a shadow's lit side is one of them
     return Regions(mask=mask, coverage=coverage, valid=valid, areas_mm2=[float(a) for a in areas], selected=[int(i) for i in chosen],
                    light_ratio=ratio, reliability=lighting_reliability(ratio, cfg))
 
 
 def light_ratio(rgb: np.ndarray, board: np.ndarray) -> float:
-    """How unevenly the board is lit: p95 / p5 of its brightness blurred over ~1/10 of the frame
+    """How unevenly the board is lit: p99 / p1 of its brightness blurred over ~1/20 of the frame
     (the paper grain and the anomalies gone, the work light's falloff and cast shadows kept)."""
     if board.sum() < 100:
         return 1.0
     grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32)
-    sigma = max(rgb.shape[:2]) / 20
+    sigma = max(rgb.shape[:2]) / 40
     f = board.astype(np.float32)
     broad = cv2.GaussianBlur(grey * f, (0, 0), sigma) / np.maximum(cv2.GaussianBlur(f, (0, 0), sigma), 1e-3)
-    lo, hi = np.percentile(broad[board], [5, 95])
+    lo, hi = np.percentile(broad[board], [1, 99])  # a lit corner a few percent of the frame counts
     return float(hi / max(lo, 1.0))
 
 

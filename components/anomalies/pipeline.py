@@ -3,7 +3,7 @@ benchmark all run this).
 
 Per frame: ``fused_depth`` (stereo corrected by the laser finders) -> ``creases`` (the other wall
 of an inside corner and the floor set aside) -> ``detect`` (the paper's blur, CLAHE, Canny,
-morphology, 50 cm cut, area rule) -> ``SurfaceVotes.add`` (lifted onto the surfaces' (s, t)
+morphology, 50 cm cut, area rule) -> ``depth_residual`` (the 3-D evidence) -> ``SurfaceVotes.add`` (lifted onto the surfaces' (s, t)
 grids). At the end: ``SurfaceVotes.result`` (candidates by the frames' vote, their cells and
 areas mosaicked from the best-placed frames, the 3-D relief map, Dempster-Shafer fusion).
 """
@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from components.anomalies.edges import EdgeConfig, Regions, detect
 from components.anomalies.fusion import FusionConfig
-from components.anomalies.relief import ReliefConfig, fused_depth
+from components.anomalies.relief import ReliefConfig, depth_residual, fused_depth
 from components.anomalies.surface import Surface, SurfaceVotes, creases
 from schemas.inspection import AnomalyDetections
 from schemas.planning import Patch
@@ -45,9 +45,13 @@ class AnomalyPipeline:
             ranges: LaserRanges | None = None) -> tuple[Regions, np.ndarray, int]:
         """One frame: (its regions, its fused depth, the finder readings used)."""
         fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m)
-        regions = detect(rgb, fused, K, self.config.edges, exclude=creases(fused, K))
+        off_wall = creases(fused, K)
+        regions = detect(rgb, fused, K, self.config.edges, exclude=off_wall)
+        # stereo rounds an inside corner over its matching window: the 3-D evidence keeps farther off
+        near_corner = creases(fused, K, margin_mm=self.config.relief.corner_margin_mm)
+        residual = depth_residual(np.where(near_corner, 0.0, fused), K, self.config.relief)
         self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
-                       regions.coverage)
+                       regions.coverage, residual)
         return regions, fused, readings
 
     def result(self) -> AnomalyDetections:

@@ -6,11 +6,10 @@ lidar into stereo). ``fused_depth``: each finder's reading is projected into the
 through the believed poses, the stereo depth there is compared with it, and the difference (a
 plane in the image with three or more readings, an offset with fewer) is added to the stereo
 depth; holes in it are filled from the plane through the corrected depth (a wall is locally flat).
-``relief_map``: on a surface's (s, t) grid, the height of the fused depth over the surface's plane
-(every frame's lifted points averaged per cell: the views' noise averages out, and a crease
-between two walls is no step on either) where it departs from its own smooth surface (a
-hole-aware Gaussian, ``smooth_mm`` wide: bulges and warps pass, a screw head or a gouge does not)
-by more than ``relief_mm``: volumetric defects, and the 3-D source of the anomaly fusion.
+``depth_residual``: per frame, where the fused depth departs from its own smooth surface (a
+hole-aware Gaussian, ``smooth_mm`` wide: bulges and warps pass, a screw head or a gouge does not);
+``relief_map``: those residuals lifted onto a surface's (s, t) grid and averaged over the views,
+beyond ``relief_mm``: volumetric defects, and the 3-D source of the anomaly fusion.
 Written here: no library does the finder-to-stereo correction.
 """
 from __future__ import annotations
@@ -29,6 +28,8 @@ class ReliefConfig(BaseModel):
     smooth_mm: float = Field(25.0, gt=0, description="the smooth surface's Gaussian sigma, on the wall")
     denoise_px: int = Field(3, ge=1, description="Gaussian kernel (cells) on the height map before the test")
     min_area_mm2: float = Field(8.0, ge=0, description="smaller departures are noise")
+    corner_margin_mm: float = Field(35.0, ge=0, description="no 3-D evidence this near an inside corner (stereo "
+                                    "rounds it off over its matching window)")
 
 
 def finder_pixels(ranges: LaserRanges, world_from_camera: np.ndarray, K: np.ndarray, D: np.ndarray):
@@ -86,19 +87,48 @@ def fused_depth(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_came
     return out, len(used)
 
 
-def relief_map(height_sum: np.ndarray, count: np.ndarray, px_mm: float, cfg: ReliefConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(bool mask of sharp changes, residual mm: + standing out) of a surface's height map (the
-    mean over every frame's lifted fused depth of the distance to the surface's plane, per cell)."""
+def depth_residual(fused: np.ndarray, K: np.ndarray, cfg: ReliefConfig) -> np.ndarray:
+    """Per pixel, mm: how far the fused depth stands out of (+) or sinks into (-) its own smooth
+    surface: a local plane fitted at every pixel to the valid depth around it with Gaussian weights
+    ``smooth_mm`` wide on the wall (first-order normalised convolution: a zero-order, plain
+    hole-aware blur would be biased by the wall's slope where its neighbourhood is one-sided, at
+    an edge or an excluded corner). Relative to each frame's own surface, so the frames' small pose
+    errors (a millimetre or two between views) do not show as steps where they overlap."""
+    valid = fused > 0
+    out = np.zeros(fused.shape)
+    if valid.sum() < 100:
+        return out
+    z0 = float(np.median(fused[valid]))
+    sigma = cfg.smooth_mm / (1000 * z0 / K[0, 0])
+    h, w = fused.shape
+    y, x = np.mgrid[0:h, 0:w].astype(np.float64)
+    x, y = (x - w / 2) / sigma, (y - h / 2) / sigma  # conditioned
+    f = valid.astype(np.float64)
+    z = np.where(valid, fused - z0, 0.0)
+    g = lambda a: cv2.GaussianBlur(a, (0, 0), sigma)  # noqa: E731
+    s1, sx, sy, sxx, sxy, syy = g(f), g(x * f), g(y * f), g(x * x * f), g(x * y * f), g(y * y * f)
+    sz, sxz, syz = g(z), g(x * z), g(y * z)
+    A = np.stack([np.stack([s1, sx, sy], -1), np.stack([sx, sxx, sxy], -1), np.stack([sy, sxy, syy], -1)], -2)
+    b = np.stack([sz, sxz, syz], -1)
+    A += np.eye(3) * 1e-9
+    coef = np.linalg.solve(A[valid], b[valid][..., None])[..., 0]
+    smooth = coef[:, 0] + coef[:, 1] * x[valid] + coef[:, 2] * y[valid]
+    out[valid] = 1000 * (smooth - z[valid])
+    return out
+
+
+def relief_map(residual_sum: np.ndarray, count: np.ndarray, px_mm: float, cfg: ReliefConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(bool mask of sharp changes, residual mm: + standing out) of a surface: the frames' depth
+    residuals (``depth_residual``) lifted onto its (s, t) grid and averaged per cell (the views'
+    noise averages out), lightly denoised, beyond ``relief_mm``, in pieces of ``min_area_mm2``."""
     seen = count > 0
-    height = np.where(seen, height_sum / np.maximum(count, 1), 0.0) * 1000
+    mean = np.where(seen, residual_sum / np.maximum(count, 1), 0.0)
     if seen.sum() < 100:
-        return np.zeros(height.shape, bool), np.zeros(height.shape)
+        return np.zeros(mean.shape, bool), np.zeros(mean.shape)
     f = seen.astype(np.float64)
-    sigma = cfg.smooth_mm / px_mm
-    smooth = cv2.GaussianBlur(height * f, (0, 0), sigma) / np.maximum(cv2.GaussianBlur(f, (0, 0), sigma), 1e-6)
     k = cfg.denoise_px if cfg.denoise_px % 2 else cfg.denoise_px + 1
-    local = cv2.GaussianBlur(height * f, (k, k), 0) / np.maximum(cv2.GaussianBlur(f, (k, k), 0), 1e-6)
-    residual = np.where(seen, local - smooth, 0.0)
+    residual = cv2.GaussianBlur(mean * f, (k, k), 0) / np.maximum(cv2.GaussianBlur(f, (k, k), 0), 1e-6)
+    residual[~seen] = 0.0
     # not the border of what was seen (small gaps inside it, e.g. a screw head's steep rim, are no border)
     closed = cv2.morphologyEx(seen.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((9, 9), np.uint8))
     inner = cv2.erode(closed, np.ones((2 * k + 1, 2 * k + 1), np.uint8)) > 0

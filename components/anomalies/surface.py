@@ -3,7 +3,8 @@
 Every wall pixel of a frame is lifted to the world by its depth, the published intrinsics and
 the believed pose, and dropped on the surface whose plane it lies on (within ``assign_m``, inside
 the extent). A cell counts the frames that saw it and the frames that flagged it (2-D), and sums
-the height of the lifted (fused stereo + laser) depth over the plane (3-D: ``relief.relief_map``). A cell is a candidate where at
+the lifted (fused stereo + laser) depth's residuals from each frame's smooth surface (3-D:
+``relief.relief_map``). A cell is a candidate where at
 least ``vote`` of its frames flagged it (the 2-D decision: an anomaly cut by one frame's edge is
 whole in the next). Connected cells are one candidate: its area is its cells' (mm², from the
 lifted depth), its kind from its shape (a crack is long and thin: mean width = area / length
@@ -35,6 +36,12 @@ class Surface:
     px_m: float
     width: int
     height: int
+    margin: int = 0  # cells of the raster beyond the surface's extent, on every side
+
+    def inside(self, row: float, col: float) -> bool:
+        """Within the surface's extent (not the margin the raster adds around it)."""
+        m = self.margin
+        return m <= row < self.height - m and m <= col < self.width - m
 
     @classmethod
     def of_patch(cls, name: str, patch: Patch, mm_per_px: float, margin_m: float) -> "Surface":
@@ -50,7 +57,7 @@ class Surface:
         px = mm_per_px / 1000
         width = int(np.ceil((u1 - u0 + 2 * margin_m) / px))
         height = int(np.ceil((v1 - v0 + 2 * margin_m) / px))
-        return cls(name, origin, u, v, n, px, max(width, 1), max(height, 1))
+        return cls(name, origin, u, v, n, px, max(width, 1), max(height, 1), int(round(margin_m / px)))
 
     def grid(self) -> SurfaceGrid:
         f = lambda a: tuple(float(x) for x in a)  # noqa: E731
@@ -124,7 +131,8 @@ def camera_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n, axis=2, keepdims=True)
 
 
-def creases(depth: np.ndarray, K: np.ndarray, max_angle_deg: float = 45.0, margin_mm: float = 15.0) -> np.ndarray:
+def creases(depth: np.ndarray, K: np.ndarray, max_angle_deg: float = 45.0, margin_mm: float = 15.0,
+            min_mm: float = 30.0) -> np.ndarray:
     """Pixels on or within ``margin_mm`` of surface facing more than ``max_angle_deg`` away from the
     camera: an inside corner's other wall, the floor. Their edges and their smoothed depth there are
     not the wall's."""
@@ -133,7 +141,14 @@ def creases(depth: np.ndarray, K: np.ndarray, max_angle_deg: float = 45.0, margi
     if not away.any():
         return away
     z = float(np.median(depth[valid])) if valid.any() else 0.4
-    r = max(1, int(round(margin_mm / (1000 * z / K[0, 0]))))
+    px_mm = 1000 * z / K[0, 0]
+    # a surface, not a screw head's rim: pieces smaller than min_mm x min_mm are no crease
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(away.astype(np.uint8), connectivity=8)
+    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] * px_mm ** 2 >= min_mm ** 2) + 1
+    away = np.isin(labels, big)
+    if not away.any():
+        return away
+    r = max(1, int(round(margin_mm / px_mm)))
     return cv2.dilate(away.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
 
 
@@ -145,30 +160,34 @@ def facing(depth: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray, pixe
 
 class SurfaceVotes:
     def __init__(self, surfaces: list[Surface], assign_m: float = 0.06, vote: float = 0.5, max_normal_deg: float = 30.0,
-                 judge_margin_px: int = 12, feather_m: float = 0.3,
+                 judge_margin_px: int = 12, feather_m: float = 0.3, join_m: float = 0.015,
                  min_area_mm2: float = 150.0, crack_width_mm: float = 12.0, fusion: FusionConfig = FusionConfig(),
                  relief_config: ReliefConfig = ReliefConfig()):
         self.surfaces = surfaces
         self.fusion = fusion
         self.cos_normal = float(np.cos(np.radians(max_normal_deg)))
         self.judge_margin_px, self.feather_m = judge_margin_px, feather_m
+        # pieces of one anomaly closer than this are one (a crack the views split where they meet)
+        self.join_cells = 2 * int(round(join_m / 2 / surfaces[0].px_m)) + 1 if surfaces else 1
         self.assign_m, self.vote = assign_m, vote
         self.min_area_mm2, self.crack_width_mm = min_area_mm2, crack_width_mm
         self.seen = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
         self.hits = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
-        self.height_sum = [np.zeros(s.width * s.height) for s in surfaces]
-        self.height_count = [np.zeros(s.width * s.height, np.uint32) for s in surfaces]
+        self.residual_sum = [np.zeros(s.width * s.height) for s in surfaces]
+        self.residual_count = [np.zeros(s.width * s.height, np.uint32) for s in surfaces]
         self.relief_config = relief_config
         self.footprints: list[list[Footprint]] = [[] for _ in surfaces]
         self.frames = 0
 
     def add(self, mask: np.ndarray, valid: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray,
-            world_from_camera: np.ndarray, reliability: float = 1.0, coverage: np.ndarray | None = None) -> None:
+            world_from_camera: np.ndarray, reliability: float = 1.0, coverage: np.ndarray | None = None,
+            residual_mm: np.ndarray | None = None) -> None:
         """One frame: its wall pixels (``valid``, their ``depth`` the fused one) and, among them,
         its anomaly pixels (``mask``; ``coverage``: how much of each the anomaly covers, for areas)."""
         points, pixel = lift_pixels(depth, K, D, world_from_camera, valid)
         flagged = mask.ravel()[pixel]
         cover = (coverage if coverage is not None else mask).ravel()[pixel].astype(np.float64)
+        residual = residual_mm.ravel()[pixel] if residual_mm is not None else np.zeros(len(pixel))
         # near the edge of what a frame saw, an anomaly is cut and its edges do not close: a frame
         # says "not an anomaly" only for the pixels at least ``judge_margin_px`` inside (it may
         # still say "anomaly" anywhere)
@@ -195,9 +214,8 @@ class SurfaceVotes:
             hit = flagged_in * 2 > pixels_in
             self.seen[k] += pixels_in > 0
             self.hits[k] += hit
-            self.height_sum[k] += np.bincount(cell, weights=(points[idx] - surface.origin) @ surface.normal,
-                                              minlength=len(self.height_sum[k]))
-            self.height_count[k] += np.bincount(cell, minlength=len(self.height_count[k])).astype(np.uint32)
+            self.residual_sum[k] += np.bincount(cell, weights=residual[idx], minlength=len(self.residual_sum[k]))
+            self.residual_count[k] += np.bincount(cell, minlength=len(self.residual_count[k])).astype(np.uint32)
             judged_cells = cell[judging[idx]]
             if len(judged_cells) < 3:
                 judged_cells = cell
@@ -229,7 +247,7 @@ class SurfaceVotes:
             # a cell a frame's lifted pixels skipped (sub-pixel gaps) is not a hole in an anomaly
             flagged = cv2.morphologyEx(flagged.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
             # cells of one anomaly that the frames' small misregistration split are one (a crack)
-            joined = cv2.dilate(flagged.astype(np.uint8), np.ones((9, 9), np.uint8))
+            joined = cv2.dilate(flagged.astype(np.uint8), np.ones((self.join_cells, self.join_cells), np.uint8))
             n, labels = cv2.connectedComponents(joined, connectivity=8)
             out = np.zeros(labels.shape, np.uint16)
             for i in range(1, n):
@@ -237,6 +255,9 @@ class SurfaceVotes:
                 region, area, frames = self._mask(k, surface, near, flagged & near)
                 if area < self.min_area_mm2 or not region.any():
                     continue
+                rows, cols = np.nonzero(region)
+                if not surface.inside(rows.mean(), cols.mean()):
+                    continue  # past the surface's end: the other wall of a corner, the edge beyond
                 label = int(out.max()) + 1
                 out[region & (out == 0)] = label
                 anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
@@ -253,6 +274,8 @@ class SurfaceVotes:
         out = []
         for i in range(1, n):
             rows, cols = np.nonzero(labels == i)
+            if not surface.inside(rows.mean(), cols.mean()):
+                continue
             r = residual[rows, cols]
             centroid = surface.world(np.array([rows.mean()]), np.array([cols.mean()]))[0]
             out.append(VolumetricDefect(id=f"volumetric_{start + len(out):02d}", surface=surface.name,
@@ -264,7 +287,7 @@ class SurfaceVotes:
     def relief(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Surface ``k``'s sharp depth changes: (mask, residual mm), (height_px, width_px)."""
         s = self.surfaces[k]
-        return relief_map(self.height_sum[k].reshape(s.height, s.width), self.height_count[k].reshape(s.height, s.width),
+        return relief_map(self.residual_sum[k].reshape(s.height, s.width), self.residual_count[k].reshape(s.height, s.width),
                           s.px_m * 1000, self.relief_config)
 
     def _evidence(self, k: int, surface: Surface, region: np.ndarray, raised: np.ndarray) -> dict:
@@ -301,6 +324,7 @@ class SurfaceVotes:
         for f in frames:
             inside = np.zeros((h, w), np.uint8)
             cv2.fillPoly(inside, [f.hull - np.array([c0, r0], np.int32)], 1)
+            # not by the frames' light: that is the fusion's to weigh (the 2-D decision alone is every candidate)
             weight = np.clip(1.0 - np.hypot(rr - f.centre[0], cc - f.centre[1]) / reach, 0.05, 1.0) * (inside > 0)
             said, mm2 = np.zeros((h, w)), np.zeros((h, w))
             fr, fc = np.divmod(f.flagged, surface.width)

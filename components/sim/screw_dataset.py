@@ -73,11 +73,11 @@ def _visible(px: np.ndarray, z: np.ndarray, names: np.ndarray, wanted: list[str]
 
 
 def render_d415(scene, caster: Raycaster, unit: CameraUnit, eye: np.ndarray, R: np.ndarray,
-                rng: np.random.Generator):
-    """Colour and depth as the sim's D415 capture makes them (a random work light, auto exposure,
-    stereo depth with its noise and holes), and the ray-cast hits (truth)."""
+                rng: np.random.Generator, light: color.Light | None = None):
+    """Colour and depth as the sim's D415 capture makes them (a random work light unless one is
+    given, auto exposure, stereo depth with its noise and holes), and the ray-cast hits (truth)."""
     room = scene.spec.room
-    light = color.random_light(rng, room.origin_m, room.size_m)
+    light = light or color.random_light(rng, room.origin_m, room.size_m)
     hits, radiance = caster.render(unit.rays, R, eye, light)
     rgb = color.develop(radiance, color.auto_exposure(radiance, np.isfinite(hits.depth)), rng)
     return rgb, sensors.d415_depth(hits, radiance, unit, light, rng), hits

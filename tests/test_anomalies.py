@@ -1,0 +1,140 @@
+"""Surface anomalies on sim captures with known truth: the paper's 2-D pipeline, the merge on the
+surfaces' (s, t) grids, the 3-D relief, Dempster-Shafer fusion (by hand and under shadows), and
+the twins without anomalies where nothing may be found."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.anomalies.dempster import Mass, combine, combine_all
+from components.anomalies.edges import select
+from components.anomalies.pipeline import AnomalyPipeline, PipelineConfig
+from components.anomalies.relief import ReliefConfig, depth_residual
+from components.evaluate.anomalies import compare
+from components.scene.generator import generate
+from components.scene.truth import label_image, mask_labels
+from components.sim.cameras import D415, CameraUnit
+from components.sim.color import Light
+from components.sim.render import Raycaster
+from components.sim.screw_dataset import render_d415
+from components.sweep.node import look_at_face
+from schemas.planning import Patch
+from schemas.scene import SceneSpec
+from schemas.site import NominalSurface
+
+WALL_A = NominalSurface(id="wall_a", start_m=(2.1, 1.6), end_m=(3.6, 1.6), height_m=1.98)
+WALL_B = NominalSurface(id="wall_b", start_m=(3.6, 1.6), end_m=(3.6, 0.855), height_m=1.98)
+EVEN = Light((2.9, 0.2, 2.4), 0.8, 0.35, 4500.0)
+# behind the mockup, above it: leg B in its shadow but for a corner of its top the light grazes
+HARSH = Light((-0.02, 2.79, 2.42), 0.9, 0.35, 6400.0)
+
+
+def _sweep(spec: SceneSpec, face: NominalSurface, centres: list[tuple[float, float]], lights=None, seed: int = 7,
+           config: PipelineConfig = PipelineConfig()):
+    scene = generate(spec, seed)
+    caster = Raycaster(scene.meshes)
+    rng = np.random.default_rng(5)
+    unit = CameraUnit.build(D415.scaled(0.5), rng, D415.width)
+    pipe = AnomalyPipeline(config, [(face.id, Patch.of_nominal(0, face))])
+    for k, (s, t) in enumerate(centres):
+        pos, R = look_at_face(face, s, t, 0.38)
+        light = None if lights is None else lights[k % len(lights)]
+        rgb, depth, _ = render_d415(scene, caster, unit, pos, R, rng, light)
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = R, pos
+        pipe.add(rgb, depth, unit.published_K, unit.published_D, pose)
+    faces = [(scene.face(fid), label_image(tex), mask_labels(tex), tex.mm_per_px)
+             for fid, tex in scene.textures.items() if tex.masks]
+    return scene, pipe.result(), faces
+
+
+def _grid(s_values, t_values):
+    return [(s, t) for t in t_values for s in s_values]
+
+
+LEG_B_LOW = _grid([0.19, 0.56], [0.25, 0.44, 0.64, 0.83])  # leg B's stain and crack (default scene)
+
+
+@pytest.fixture(scope="module")
+def leg_b():
+    return _sweep(SceneSpec(room={"obstacles": 0}), WALL_B, LEG_B_LOW)
+
+
+def test_stain_and_crack_are_found_with_their_masks_areas_and_kinds(leg_b):
+    scene, result, faces = leg_b
+    r = compare(result, scene.ground_truth, faces)
+    rows = {a["truth"]: a for a in r["anomalies"]}
+    assert set(rows) == {"discoloration_00", "crack_00"} and r["missed"] == [] and r["false"] == []
+    stain, crack = rows["discoloration_00"], rows["crack_00"]
+    assert stain["kinds"] == ["discoloration"] and crack["kinds"] == ["crack"]
+    assert stain["iou"] >= 0.9 and abs(stain["area_error"]) <= 0.1, stain
+    assert abs(crack["area_error"]) <= 0.15 and crack["iou_2mm"] >= 0.8, crack
+    # masks on the surface's (s, t) grid, one label per accepted anomaly
+    grid, mask = result.grids[0], result.mask(0)
+    assert mask.shape == (grid.height_px, grid.width_px) and grid.mm_per_px == 1.0
+    assert set(np.unique(mask)) == {0} | {a.label for a in result.anomalies}
+
+
+def test_a_wall_without_anomalies_gives_none(leg_b):
+    spec = SceneSpec(room={"obstacles": 0}, anomalies={"discolorations": 0, "cracks": 0})
+    _, result, _ = _sweep(spec, WALL_B, LEG_B_LOW)
+    assert result.accepted == [] and result.frames == len(LEG_B_LOW)
+    assert [a.id for a in result.anomalies] == []  # not even a 2-D candidate
+
+
+def test_the_papers_area_rule_and_the_min_area_rule():
+    areas = np.array([20.0, 30.0, 25.0, 40000.0, 600.0])  # grain, a screw, a stain, a crack
+    assert list(select(areas, "paper", 150)) == [3]  # mean + 1 sigma: only the stain (the crack is lost)
+    assert list(select(areas, "min", 150)) == [3, 4]
+    assert list(select(np.array([30.0, 25.0, 35.0]), "paper", 150)) == [2]  # plain board: a screw passes...
+    assert list(select(np.array([30.0, 25.0, 35.0]), "paper+min", 150)) == []  # ... unless it is too small
+
+
+def test_dempster_rule_matches_hand_computation():
+    a, b = Mass(0.6, 0.1, 0.3), Mass(0.5, 0.3, 0.2)
+    m, k = combine(a, b)
+    assert k == pytest.approx(0.6 * 0.3 + 0.1 * 0.5)
+    assert m.defect == pytest.approx((0.6 * 0.5 + 0.6 * 0.2 + 0.3 * 0.5) / (1 - k))
+    assert m.clear == pytest.approx((0.1 * 0.3 + 0.1 * 0.2 + 0.3 * 0.3) / (1 - k))
+    assert m.uncertain == pytest.approx(0.3 * 0.2 / (1 - k))
+    c = Mass(0.2, 0.5, 0.3)
+    m_abc, k_abc = combine_all([a, b, c])
+    m_cab, k_cab = combine_all([c, a, b])
+    assert m_abc.defect == pytest.approx(m_cab.defect) and k_abc == pytest.approx(k_cab)
+    m_ab, k_ab = combine(a, b)
+    _, k_last = combine(m_ab, c)
+    assert k_abc == pytest.approx(1 - (1 - k_ab) * (1 - k_last))  # total conflict, the empty set's mass
+    assert Mass.saying(True, 0.6).discounted(0.5) == Mass(0.3, 0.0, 0.7)
+    with pytest.raises(ValueError, match="contradict"):
+        combine(Mass(1.0, 0.0, 0.0), Mass(0.0, 1.0, 0.0))
+    with pytest.raises(ValueError):
+        Mass(0.7, 0.7, 0.0)
+
+
+def test_fusion_cuts_the_false_positives_of_2d_alone_under_shadows():
+    """Leg B seen twice, under an even light and under a light from behind the mockup that leaves
+    all but a grazed corner of the view in shadow: 2-D alone takes the bright corner for an
+    anomaly (one of the two frames flagged it: the vote passes), the fused decision, the shadowed
+    frame discounted by its light, does not; the stain, flagged under both lights, stays."""
+    views = [(0.56, 1.6), (0.56, 1.6), (0.3, 0.5), (0.3, 0.5)]
+    scene, result, faces = _sweep(SceneSpec(room={"obstacles": 0}), WALL_B, views, lights=[HARSH, EVEN])
+    alone = compare(result, scene.ground_truth, faces, decision="2d")
+    fused = compare(result, scene.ground_truth, faces)
+    assert len(alone["false"]) >= 1, alone
+    assert fused["false"] == [], fused["false"]
+    assert "discoloration_00" in [a["truth"] for a in fused["anomalies"] if a["detections"]]
+    rejected = [a for a in result.anomalies if not a.accepted]
+    assert rejected and all(a.belief < 0.5 < a.plausibility + 0.5 for a in rejected)
+    assert all(0 <= a.conflict < 1 and a.sources >= 2 for a in result.anomalies)
+
+
+def test_relief_finds_a_screw_head_standing_out_and_nothing_on_a_plane():
+    K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
+    rng = np.random.default_rng(0)
+    plane = 0.38 + 0.0004 * (np.arange(640)[None, :] - 320) / 10 + rng.normal(0, 0.0003, (360, 640))
+    assert np.abs(depth_residual(plane, K, ReliefConfig())).max() < 2.0
+    head = plane.copy()
+    v, u = np.mgrid[0:360, 0:640]
+    head[(u - 320) ** 2 + (v - 180) ** 2 <= 5 ** 2] -= 0.003  # 3 mm proud, 8.5 mm across at 0.38 m
+    r = depth_residual(head, K, ReliefConfig())
+    assert r[180, 320] == pytest.approx(3.0, abs=0.6)

@@ -1,0 +1,66 @@
+"""Surface anomalies under the runtime, whole: missions/anomalies_small.yaml (a close sweep of leg B
+by the imperfect robot, the anomaly detector on every D415 frame, merged on the wall when the
+'anomalies' stage starts) run once; its recording read back and compared with the truth masks."""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from components.evaluate.anomalies import evaluate
+from conftest import REPO, messages, qam
+
+MISSION = REPO / "missions" / "anomalies_small.yaml"
+
+
+@pytest.fixture(scope="module")
+def anomalies_run(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("anomalies") / "run"
+    proc = qam("run", str(MISSION), "--out", str(out), timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out
+
+
+def test_leg_bs_stain_and_crack_are_found_measured_and_nothing_else(anomalies_run):
+    r = evaluate(anomalies_run)
+    rows = {a["truth"]: a for a in r["anomalies"]}
+    assert set(rows) == {"discoloration_00", "crack_00"}, rows.keys()
+    assert r["missed"] == [] and r["false"] == [] and r["kinds_right"] == 2, r
+    stain, crack = rows["discoloration_00"], rows["crack_00"]
+    assert len(stain["detections"]) == 1 and len(crack["detections"]) == 1  # one detection each, across views
+    assert stain["iou"] >= 0.9 and abs(stain["area_error"]) <= 0.1, stain
+    assert abs(crack["area_error"]) <= 0.15 and crack["iou_2mm"] >= 0.8, crack
+
+
+def test_every_close_frame_is_seen_and_the_stage_reports(anomalies_run):
+    frames = messages(anomalies_run, "anomalies/frame")
+    captures = messages(anomalies_run, "sim/captures")
+    assert len(frames) == len(captures) >= 12
+    assert all(f["finder_readings"] >= 1 for f in frames)  # the lasers corrected every frame's depth
+    result = messages(anomalies_run, "anomalies/anomalies")
+    assert len(result) == 1 and result[0]["frames"] == len(frames)
+    summary = {s["stage"]: s for s in messages(anomalies_run, "sequencer/summary")}
+    assert summary["close_scan"]["state"] == summary["anomalies"]["state"] == "done"
+    assert result[0]["volumetric"] == []  # leg B has no loose screw in this scene
+
+
+def test_replay_verify_reproduces_the_anomaly_detector(anomalies_run, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(anomalies_run, copy)
+    proc = qam("replay", str(copy), "--verify", "anomalies", timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "\u2713 anomalies: " in proc.stdout + proc.stderr
+
+
+def test_the_rerun_view_shows_the_anomalies(anomalies_run, tmp_path):
+    rrd = tmp_path / "run.rrd"
+    proc = qam("view", str(anomalies_run), "--save", str(rrd), timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    printed = subprocess.run([str(REPO / ".venv" / "bin" / "rerun"), "rrd", "print", str(rrd)],
+                             capture_output=True, text=True, timeout=300)
+    paths = set(re.findall(r"(/(?:world|images)/[\w/.-]+)", printed.stdout))
+    assert "/images/sim/d415_color/anomalies" in paths, sorted(paths)[:60]
+    assert {p for p in paths if p.startswith("/world/anomalies/anomalies/anomaly_")}, sorted(paths)[:60]
