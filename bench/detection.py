@@ -4,6 +4,7 @@
   Hough proposals, crops, CNN, lifting; ms per frame;
 - CNN inference per crop: batched (all of a frame's candidates at once, as the node does) vs one
   crop at a time;
+- the surface-anomaly pipeline's steps on close frames (0.38 m), beside the paper's 2-D steps alone;
 - the geometry detector on a dense cloud of the size a stage-3 scan produces (it runs once, after
   the scan);
 - against the capture rate of stage 3 (``--mission RUN``: wall and sim seconds per scan view of a
@@ -28,7 +29,7 @@ import numpy as np  # noqa: E402
 from bench.common import write_result  # noqa: E402
 
 
-def frames(n: int):
+def frames(n: int, standoff_m: float = 0.5):
     from components.planning.stage import look_at
     from components.scene.generator import generate
     from components.sim.cameras import D415, CameraUnit
@@ -44,7 +45,7 @@ def frames(n: int):
     face = scene.faces[0]
     for k in range(n):
         target = face.point(0.3 + (k % 4) * 0.3, 0.3 + (k // 4 % 5) * 0.35)
-        eye = target + 0.5 * face.normal
+        eye = target + standoff_m * face.normal
         R = look_at(eye, target)
         rgb, depth, _ = render_d415(scene, caster, unit, eye, R, rng)
         T = np.eye(4)
@@ -110,6 +111,47 @@ def bench_geometry(points: int = 2_000_000) -> dict:
     return {"points": points, "s": time.perf_counter() - t, "surfaces": len(report.surfaces)}
 
 
+def bench_anomalies(unit, shots) -> dict:
+    """The anomaly pipeline's steps per frame (close views, 0.38 m), beside the paper's plain
+    2-D steps alone (blur, CLAHE, Canny, morphology): what the refinement, the lasers' fusion, the
+    3-D residual and the merge onto the wall cost on top."""
+    from components.anomalies.edges import EdgeConfig, dense_edges, detect
+    from components.anomalies.pipeline import PipelineConfig
+    from components.anomalies.relief import ReliefConfig, depth_residual, fused_depth
+    from components.anomalies.surface import Surface, SurfaceVotes, creases
+    from schemas.planning import Patch
+    from schemas.site import NominalSurface
+
+    K, D = unit.published_K, unit.published_D
+    face = NominalSurface(id="wall_a", start_m=(2.1, 1.6), end_m=(3.6, 1.6), height_m=1.98)
+    cfg = PipelineConfig()
+    votes = SurfaceVotes([Surface.of_patch("wall_a", Patch.of_nominal(0, face), cfg.mm_per_px, cfg.margin_m)])
+    steps = {k: [] for k in ("paper_2d", "fused_depth", "creases", "detect", "residual", "merge", "total")}
+    for rgb, depth, T in shots:
+        t0 = time.perf_counter()
+        dense_edges(rgb, EdgeConfig(), 0.8)
+        t1 = time.perf_counter()
+        fused, _ = fused_depth(depth, K, D, T, None)
+        t2 = time.perf_counter()
+        off = creases(fused, K)
+        t3 = time.perf_counter()
+        r = detect(rgb, fused, K, cfg.edges, exclude=off)
+        t4 = time.perf_counter()
+        res = depth_residual(np.where(creases(fused, K, margin_mm=35), 0.0, fused), K, ReliefConfig())
+        t5 = time.perf_counter()
+        votes.add(r.mask, r.valid, fused, K, D, T, r.reliability, r.coverage, res)
+        t6 = time.perf_counter()
+        for k, v in zip(steps, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t1)):
+            steps[k].append(1e3 * v)
+    t0 = time.perf_counter()
+    result = votes.result("min")
+    end_ms = 1e3 * (time.perf_counter() - t0)
+    med = {k: float(np.median(v)) for k, v in steps.items()}
+    return {"width": int(shots[0][0].shape[1]), "height": int(shots[0][0].shape[0]), "frames": len(shots),
+            "ms_median": med, "pipeline_vs_paper_2d": med["total"] / med["paper_2d"], "merge_at_end_ms": end_ms,
+            "candidates": len(result.anomalies)}
+
+
 def capture_rate(run: Path) -> dict:
     import json
 
@@ -137,16 +179,22 @@ def main() -> None:
         run = json.loads(m.read_text()).get("mission", {}).get("run") if m.exists() else None
         a.mission = Path(run) if run and Path(run).exists() else None
     unit, shots = frames(a.frames)
-    out = {"screws": bench_screws(unit, shots), "geometry": bench_geometry()}
+    _, close = frames(a.frames, standoff_m=0.38)
+    out = {"screws": bench_screws(unit, shots), "anomalies": bench_anomalies(unit, close), "geometry": bench_geometry()}
     if a.mission:
         out["stage3"] = capture_rate(a.mission)
         out["keeps_up"] = out["screws"]["ms_median"]["total"] / 1e3 < out["stage3"]["wall_s_per_view"]
+        out["anomalies_keep_up"] = out["anomalies"]["ms_median"]["total"] / 1e3 < out["stage3"]["wall_s_per_view"]
     write_result("detection", out)
     s = out["screws"]
     print(f"screws at {s['width']}x{s['height']}: {s['ms_median']['total']:.0f} ms/frame "
           f"(hough {s['ms_median']['hough']:.0f}, crops {s['ms_median']['crops']:.0f}, cnn {s['ms_median']['cnn']:.0f}, "
           f"{s['candidates_median']:.0f} candidates); cnn per crop {s['cnn_ms_per_crop_batched']:.2f} ms batched vs "
           f"{s['cnn_ms_per_crop_one_by_one']:.2f} one by one ({s['batching_speedup']:.1f}x)")
+    an = out["anomalies"]
+    print(f"anomalies at {an['width']}x{an['height']}: {an['ms_median']['total']:.0f} ms/frame (paper's 2-D steps alone "
+          f"{an['ms_median']['paper_2d']:.0f} ms: {an['pipeline_vs_paper_2d']:.1f}x; merge at the end "
+          f"{an['merge_at_end_ms']:.0f} ms)")
     print(f"geometry on {out['geometry']['points'] / 1e6:.1f} M points: {out['geometry']['s']:.1f} s")
     if "stage3" in out:
         print(f"stage 3: {out['stage3']['wall_s_per_view']:.2f} s wall per view; keeps up: {out['keeps_up']}")

@@ -22,10 +22,12 @@ nodes:
   - name: sim
     component: components.sim.node:Sim
     config: {d415_scale: 0.5, joint_state_hz: 25, initial_joints: [0.5, 0.0, -0.2, 0.3, 1.5708, 1.2, 0.0]}
-    inputs: {trajectory: arm/trajectory, capture: [explorer/capture, nbv/capture, scanner/capture, screw_check/capture]}
+    inputs: {trajectory: arm/trajectory, capture: [explorer/capture, nbv/capture, scanner/capture, screw_check/capture,
+                                                   close_scanner/capture]}
   - name: arm
     component: components.arm.controller:ArmController
-    inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal], joint_states: sim/joint_states,
+    inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal, close_scanner/goal],
+             joint_states: sim/joint_states,
              map_info: mapper/info, map_updates: mapper/updates}
   - name: mapper
     component: components.mapping.node:Mapper
@@ -33,9 +35,9 @@ nodes:
     inputs: {capture: sim/captures}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [explore, nbv, segment, scan, geometry, screws]}
+    config: {stages: [explore, nbv, segment, scan, geometry, screws, close_scan, anomalies]}
     inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status,
-                      screw_check/status]}
+                      screw_check/status, close_scanner/status, anomalies/status]}
   - name: explorer
     component: components.exploration.node:Explorer
     config: {max_views: 280, patience_views: 60, min_gain: 0.0005, speed_scale: 1.0, travel_posture: [0.0, -0.2, 0.3, 1.5708, 1.2, 0.0]}
@@ -69,3 +71,11 @@ nodes:
     config: {speed_scale: 1.0}
     inputs: {stage: sequencer/stage, detections: screws/screws, patches: segmenter/patches, result: arm/result,
              captures: sim/captures}
+  - name: close_scanner
+    component: components.scanning.node:CloseScanner
+    config: {speed_scale: 1.0}
+    inputs: {stage: sequencer/stage, patches: segmenter/patches, result: arm/result, captures: sim/captures,
+             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats}
+  - name: anomalies
+    component: components.anomalies.node:AnomalyDetector
+    inputs: {capture: sim/captures, stage: sequencer/stage, patches: segmenter/patches}

@@ -209,3 +209,17 @@ class Scanner(StagePlanner):
     def status_extra(self) -> dict:
         measured = self.measured.fraction() if self.measured is not None else None
         return {"coverage": measured if measured is not None else getattr(self, "coverage_planned", None)}
+
+
+class CloseScanner(Scanner):
+    """The same local scanning path, nearer the board, for the surface-anomaly detector (paper: the
+    anomalies show best at a smaller distance than the screws; its 50 cm depth cut): more overlap,
+    so that an anomaly cut by one view's edge is whole in the next, and no gap rounds (their views
+    are far for this standoff)."""
+
+    stage = "close_scan"
+
+    class Config(Scanner.Config):
+        standoff_m: float = Field(0.38, gt=0.2, lt=0.5, description="D415 distance from the surface")
+        overlap: float = Field(0.35, ge=0, lt=0.9)
+        gap_rounds: int = Field(0, ge=0)
