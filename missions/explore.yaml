@@ -1,9 +1,12 @@
 # The paper's three stages on the simulated mockup, the robot knowing only its site:
 #   1. explore the unknown room (frontiers, I_f), 2. reconstruct the mockup's volume in detail
 #   (next-best views by mean entropy), 3. segment it and scan the chosen faces square at 0.5 m.
-# Then the detectors: flatness and the corner angle on the dense cloud, screws (Hough + CNN on every
-# D415 frame) and their laser check. Coverage is measured afterwards from the recorded depth at the true poses:
+# Then the detectors: flatness and the corner angle on the dense cloud; a close scan at 0.38 m and
+# the surface anomalies on it (discoloration, cracks, volumetric defects; Dempster-Shafer fusion);
+# screws (Hough + CNN on every D415 frame of both scans) and their laser check. Coverage is measured
+# afterwards from the recorded depth at the true poses:
 #   python -m components.evaluate.coverage recordings/latest
+#   python -m components.evaluate.anomalies recordings/latest
 name: explore
 description: stages 1 -> 2 -> 3 (exploration, next-best view, local scanning) in lockstep
 seed: 7
@@ -35,7 +38,7 @@ nodes:
     inputs: {capture: sim/captures}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [explore, nbv, segment, scan, geometry, screws, close_scan, anomalies]}
+    config: {stages: [explore, nbv, segment, scan, geometry, close_scan, anomalies, screws]}
     inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status,
                       screw_check/status, close_scanner/status, anomalies/status]}
   - name: explorer
