@@ -118,7 +118,9 @@ def bench_anomalies(unit, shots) -> dict:
     from components.anomalies.edges import EdgeConfig, dense_edges, detect
     from components.anomalies.pipeline import PipelineConfig
     from components.anomalies.relief import ReliefConfig, depth_residual, fused_depth
-    from components.anomalies.surface import Surface, SurfaceVotes, creases
+    from components.anomalies.creases import creases
+    from components.anomalies.grid import Surface
+    from components.anomalies.merge import SurfaceVotes
     from schemas.planning import Patch
     from schemas.site import NominalSurface
 

@@ -9,7 +9,7 @@ The sources, one mass function each (``dempster.Mass``):
   at least ``relief_share`` of it stands out -> {defect} with ``relief_strength``; flat -> {clear}
   with only ``flat_strength``: discoloration is flat, so flatness is weak evidence.
 Dempster's rule combines them; the candidate is a defect when Bel(defect) > Bel(clear). The 2-D
-decision alone (the vote of ``surface``) is what every candidate already passed: fusion can only
+decision alone (the vote of ``merge``) is what every candidate already passed: fusion can only
 take candidates away, and ``tests/test_anomalies.py`` measures that it takes the shadows' and not
 the anomalies.
 """

@@ -4,7 +4,7 @@ Every D415 capture (a ``Capture`` bundle: colour, depth, calibration, believed p
 the close scan (``from_stage``; the paper: anomalies show best nearer the board than screws do,
 and its 50 cm depth cut needs a view nearer than that) goes through the 2-D pipeline
 (``edges.detect``); the frame's regions are published (``frame``) and its pixels voted onto the
-surfaces' (s, t) grids (``surface.SurfaceVotes``). When the sequencer starts the ``anomalies``
+surfaces' (s, t) grids (``merge.SurfaceVotes``). When the sequencer starts the ``anomalies``
 stage, the merged anomalies are published (``anomalies``: per surface a label mask in its (s, t)
 grid, per anomaly its area in mm², its kind, where it is) and the stage is done.
 

@@ -15,7 +15,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from components.anomalies.edges import EdgeConfig, Regions, detect
 from components.anomalies.fusion import FusionConfig
 from components.anomalies.relief import ReliefConfig, depth_residual, fused_depth
-from components.anomalies.surface import Surface, SurfaceVotes, creases
+from components.anomalies.creases import creases
+from components.anomalies.grid import Surface
+from components.anomalies.merge import SurfaceVotes
 from schemas.inspection import AnomalyDetections
 from schemas.planning import Patch
 from schemas.robot import LaserRanges

@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from components.anomalies.surface import Surface
+from components.anomalies.grid import Surface
 from runtime.recording import Recording
 from schemas.inspection import AnomalyDetections, InspectionReport
 from schemas.scene import SceneSpec

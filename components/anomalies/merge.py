@@ -4,11 +4,12 @@ Every wall pixel of a frame is lifted to the world by its depth, the published i
 the believed pose, and dropped on the surface whose plane it lies on (within ``assign_m``, inside
 the extent). A cell counts the frames that saw it and the frames that flagged it (2-D), and sums
 the lifted (fused stereo + laser) depth's residuals from each frame's smooth surface (3-D:
-``relief.relief_map``). A cell is a candidate where at
-least ``vote`` of its frames flagged it (the 2-D decision: an anomaly cut by one frame's edge is
-whole in the next). Connected cells are one candidate: its area is its cells' (mm², from the
-lifted depth), its kind from its shape (a crack is long and thin: mean width = area / length
-under ``crack_width_mm``). Whether it is a defect is then the evidence's (``fusion``): each frame
+``relief.relief_map``). A cell is a candidate where at least ``vote`` of its frames flagged it
+(the 2-D decision: an anomaly cut by one frame's edge is whole in the next); connected cells
+(within ``join_m``) are one candidate. Its cells and its area (mm², from the frames' pixels: depth
+and intrinsics) are blended from the frames, each weighted by how near its optical axis it saw
+them; its kind from its shape (a crack is long and thin: mean width = area / length under
+``crack_width_mm``). Whether it is a defect is then the evidence's (``fusion``): each frame
 that saw it and the 3-D relief, combined by Dempster's rule.
 """
 from __future__ import annotations
@@ -18,77 +19,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from components.anomalies.creases import facing
 from components.anomalies.fusion import FusionConfig, fuse
+from components.anomalies.grid import Surface, lift_pixels
 from components.anomalies.relief import ReliefConfig, relief_map
-from schemas.inspection import AnomalyDetection, AnomalyDetections, SurfaceGrid, VolumetricDefect
-from schemas.planning import Patch
-
-
-@dataclass
-class Surface:
-    """A surface's frame and its raster (see ``SurfaceGrid``)."""
-
-    name: str
-    origin: np.ndarray
-    e_s: np.ndarray
-    e_t: np.ndarray
-    normal: np.ndarray
-    px_m: float
-    width: int
-    height: int
-    margin: int = 0  # cells of the raster beyond the surface's extent, on every side
-
-    def inside(self, row: float, col: float) -> bool:
-        """Within the surface's extent (not the margin the raster adds around it)."""
-        m = self.margin
-        return m <= row < self.height - m and m <= col < self.width - m
-
-    @classmethod
-    def of_patch(cls, name: str, patch: Patch, mm_per_px: float, margin_m: float) -> "Surface":
-        """The patch's plane, s along its horizontal axis, t up; the raster covers its extent."""
-        n, c = np.array(patch.normal), np.array(patch.centroid_m)
-        u, v = np.array(patch.axis_u), np.array(patch.axis_v)
-        (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
-        if v[2] < 0:  # t up the wall
-            v, (v0, v1) = -v, (-v1, -v0)
-        if np.cross(u, v) @ n < 0:  # (s, t, normal) right-handed, as the truth's faces
-            u, (u0, u1) = -u, (-u1, -u0)
-        origin = c + (u0 - margin_m) * u + (v0 - margin_m) * v
-        px = mm_per_px / 1000
-        width = int(np.ceil((u1 - u0 + 2 * margin_m) / px))
-        height = int(np.ceil((v1 - v0 + 2 * margin_m) / px))
-        return cls(name, origin, u, v, n, px, max(width, 1), max(height, 1), int(round(margin_m / px)))
-
-    def grid(self) -> SurfaceGrid:
-        f = lambda a: tuple(float(x) for x in a)  # noqa: E731
-        return SurfaceGrid(surface=self.name, origin_m=f(self.origin), axis_s=f(self.e_s), axis_t=f(self.e_t),
-                           normal=f(self.normal), mm_per_px=self.px_m * 1000, width_px=self.width,
-                           height_px=self.height)
-
-    def cells(self, points: np.ndarray, assign_m: float) -> tuple[np.ndarray, np.ndarray]:
-        """(index of the points on this surface, their flat cell index)."""
-        rel = points - self.origin
-        on = np.abs(rel @ self.normal) <= assign_m
-        col = np.floor(rel @ self.e_s / self.px_m).astype(np.int64)
-        row = self.height - 1 - np.floor(rel @ self.e_t / self.px_m).astype(np.int64)
-        on &= (col >= 0) & (col < self.width) & (row >= 0) & (row < self.height)
-        idx = np.flatnonzero(on)
-        return idx, row[idx] * self.width + col[idx]
-
-    def world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        s = (cols + 0.5) * self.px_m
-        t = (self.height - rows - 0.5) * self.px_m
-        return self.origin + s[:, None] * self.e_s + t[:, None] * self.e_t
-
-
-def lift_pixels(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
-                valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """World points of the ``valid`` pixels (and their flat pixel index), through the lens model."""
-    v, u = np.nonzero(valid)
-    rays = cv2.undistortPoints(np.stack([u, v], 1).astype(np.float64).reshape(-1, 1, 2), K, D).reshape(-1, 2)
-    z = depth[v, u].astype(np.float64)
-    cam = np.column_stack([rays * z[:, None], z])
-    return cam @ world_from_camera[:3, :3].T + world_from_camera[:3, 3], v * depth.shape[1] + u
+from schemas.inspection import AnomalyDetection, AnomalyDetections, VolumetricDefect
 
 
 @dataclass
@@ -118,44 +53,6 @@ class Footprint:
         local = np.zeros((int(rows.max()) - r0 + 1, int(cols.max()) - c0 + 1), np.uint8)
         cv2.fillPoly(local, [self.hull - np.array([c0, r0], np.int32)], 1)
         return local[rows - r0, cols - c0] > 0
-
-
-def camera_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(h, w, 3) unit normals in the camera frame, towards the camera, from the smoothed depth's
-    gradient (the other wall of an inside corner, or the floor, faces elsewhere)."""
-    z = cv2.GaussianBlur(depth.astype(np.float32), (7, 7), 0)
-    dzdu = cv2.Sobel(z, cv2.CV_32F, 1, 0, ksize=3) / 8.0
-    dzdv = cv2.Sobel(z, cv2.CV_32F, 0, 1, ksize=3) / 8.0
-    zf = np.maximum(z, 1e-3)
-    n = np.stack([dzdu * K[0, 0] / zf, dzdv * K[1, 1] / zf, -np.ones_like(z)], axis=2)
-    return n / np.linalg.norm(n, axis=2, keepdims=True)
-
-
-def creases(depth: np.ndarray, K: np.ndarray, max_angle_deg: float = 45.0, margin_mm: float = 15.0,
-            min_mm: float = 30.0) -> np.ndarray:
-    """Pixels on or within ``margin_mm`` of surface facing more than ``max_angle_deg`` away from the
-    camera: an inside corner's other wall, the floor. Their edges and their smoothed depth there are
-    not the wall's."""
-    valid = depth > 0
-    away = valid & (-camera_normals(depth, K)[..., 2] < np.cos(np.radians(max_angle_deg)))
-    if not away.any():
-        return away
-    z = float(np.median(depth[valid])) if valid.any() else 0.4
-    px_mm = 1000 * z / K[0, 0]
-    # a surface, not a screw head's rim: pieces smaller than min_mm x min_mm are no crease
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(away.astype(np.uint8), connectivity=8)
-    big = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] * px_mm ** 2 >= min_mm ** 2) + 1
-    away = np.isin(labels, big)
-    if not away.any():
-        return away
-    r = max(1, int(round(margin_mm / px_mm)))
-    return cv2.dilate(away.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
-
-
-def facing(depth: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray, pixel: np.ndarray) -> np.ndarray:
-    """Unit world normals (n, 3), towards the camera, at the flat ``pixel`` indices."""
-    n = camera_normals(depth, K).reshape(-1, 3)[pixel]
-    return n @ world_from_camera[:3, :3].T
 
 
 class SurfaceVotes:
