@@ -1,12 +1,9 @@
 # The paper's three stages on the simulated mockup, the robot knowing only its site:
 #   1. explore the unknown room (frontiers, I_f), 2. reconstruct the mockup's volume in detail
 #   (next-best views by mean entropy), 3. segment it and scan the chosen faces square at 0.5 m.
-# Then the detectors: flatness and the corner angle on the dense cloud; a close scan at 0.38 m and
-# the surface anomalies on it (discoloration, cracks, volumetric defects; Dempster-Shafer fusion);
-# screws (Hough + CNN on every D415 frame of both scans) and their laser check. Coverage is measured
-# afterwards from the recorded depth at the true poses:
+# Then the detectors: flatness and the corner angle on the dense cloud, screws (Hough + CNN on every
+# D415 frame) and their laser check. Coverage is measured afterwards from the recorded depth at the true poses:
 #   python -m components.evaluate.coverage recordings/latest
-#   python -m components.evaluate.anomalies recordings/latest
 name: explore
 description: stages 1 -> 2 -> 3 (exploration, next-best view, local scanning) in lockstep
 seed: 7
@@ -25,12 +22,10 @@ nodes:
   - name: sim
     component: components.sim.node:Sim
     config: {d415_scale: 0.5, joint_state_hz: 25, initial_joints: [0.5, 0.0, -0.2, 0.3, 1.5708, 1.2, 0.0]}
-    inputs: {trajectory: arm/trajectory, capture: [explorer/capture, nbv/capture, scanner/capture, screw_check/capture,
-                                                   close_scanner/capture]}
+    inputs: {trajectory: arm/trajectory, capture: [explorer/capture, nbv/capture, scanner/capture, screw_check/capture]}
   - name: arm
     component: components.arm.controller:ArmController
-    inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal, close_scanner/goal],
-             joint_states: sim/joint_states,
+    inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal], joint_states: sim/joint_states,
              map_info: mapper/info, map_updates: mapper/updates}
   - name: mapper
     component: components.mapping.node:Mapper
@@ -38,9 +33,9 @@ nodes:
     inputs: {capture: sim/captures}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [explore, nbv, segment, scan, geometry, close_scan, anomalies, screws]}
+    config: {stages: [explore, nbv, segment, scan, geometry, screws]}
     inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status,
-                      screw_check/status, close_scanner/status, anomalies/status]}
+                      screw_check/status]}
   - name: explorer
     component: components.exploration.node:Explorer
     config: {max_views: 280, patience_views: 60, min_gain: 0.0005, speed_scale: 1.0, travel_posture: [0.0, -0.2, 0.3, 1.5708, 1.2, 0.0]}
@@ -74,11 +69,3 @@ nodes:
     config: {speed_scale: 1.0}
     inputs: {stage: sequencer/stage, detections: screws/screws, patches: segmenter/patches, result: arm/result,
              captures: sim/captures}
-  - name: close_scanner
-    component: components.scanning.node:CloseScanner
-    config: {speed_scale: 1.0}
-    inputs: {stage: sequencer/stage, patches: segmenter/patches, result: arm/result, captures: sim/captures,
-             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats}
-  - name: anomalies
-    component: components.anomalies.node:AnomalyDetector
-    inputs: {capture: sim/captures, stage: sequencer/stage, patches: segmenter/patches}
