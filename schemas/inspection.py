@@ -149,14 +149,19 @@ class ScrewSighting(_Strict):
     position_m: Vec3 | None = Field(None, description="through the depth and the believed pose; None: no depth")
 
 
-class ScrewFrame(Message):
-    """The screw detector's view of one D415 capture (for viewers and for checking one frame)."""
+class _FrameView(Message):
+    """A detector's view of one capture: which image its pixels refer to."""
 
-    schema_name = "qam.ScrewFrame"
     capture_id: str
     image_topic: str = Field("", description="the colour image the pixels refer to")
     width_px: int
     height_px: int
+
+
+class ScrewFrame(_FrameView):
+    """The screw detector's view of one D415 capture (for viewers and for checking one frame)."""
+
+    schema_name = "qam.ScrewFrame"
     candidates: int = Field(ge=0, description="Hough circles proposed")
     sightings: list[ScrewSighting] = Field(default_factory=list, description="those the CNN did not reject outright")
 
@@ -194,17 +199,13 @@ class AnomalyRegion(_Strict):
     area_mm2: float = Field(ge=0, description="on the wall, from depth and intrinsics")
 
 
-class AnomalyFrame(Message):
+class AnomalyFrame(_FrameView):
     """The anomaly detector's view of one D415 capture: the regions it took for anomalies."""
 
     schema_name = "qam.AnomalyFrame"
-    capture_id: str
-    image_topic: str = Field("", description="the colour image the pixels refer to")
-    width_px: int
-    height_px: int
     regions: list[AnomalyRegion] = Field(default_factory=list)
     candidates: int = Field(0, ge=0, description="dense-edge regions before the area rule")
-    light_ratio: float = Field(1.0, ge=0, description="how unevenly the wall is lit (p95/p5 of broad brightness)")
+    light_ratio: float = Field(1.0, ge=0, description="how unevenly the wall is lit (p99/p1 of broad brightness)")
     reliability: float = Field(1.0, ge=0, le=1, description="of this frame's 2-D evidence, from its light")
     finder_readings: int = Field(0, ge=0, description="laser readings that corrected the stereo depth")
 

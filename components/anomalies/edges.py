@@ -58,7 +58,7 @@ class Regions:
     valid: np.ndarray  # (h, w) bool: pixels on the wall (depth known and near enough)
     areas_mm2: list[float]  # every region's area, selected or not (for the rule)
     selected: list[int]  # indices into areas_mm2
-    light_ratio: float  # p95 / p5 of the frame's broad brightness on the wall (shadows: high)
+    light_ratio: float  # p99 / p1 of the frame's broad brightness on the wall (shadows: high)
     reliability: float  # of this frame's 2-D evidence, from its light (see lighting_reliability)
 
 

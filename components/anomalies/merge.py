@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from components.anomalies.creases import facing
+from components.anomalies.edges import pixel_area_mm2
 from components.anomalies.fusion import FusionConfig, fuse
 from components.anomalies.grid import Surface, lift_pixels
 from components.anomalies.relief import ReliefConfig, relief_map
@@ -38,11 +39,6 @@ class Footprint:
     flagged_mm2: np.ndarray  # per such cell: the wall area of its flagged pixels
     majority: np.ndarray  # per such cell: most of its pixels flagged (the cell is the anomaly's)
     reliability: float  # of its 2-D evidence (its light)
-
-    def covers(self, rows: np.ndarray, cols: np.ndarray, margin: float = 3.0) -> bool:
-        """Whether the frame saw all of the box around these cells (``margin`` cells inside its outline)."""
-        box = [(cols.min(), rows.min()), (cols.max(), rows.max()), (cols.min(), rows.max()), (cols.max(), rows.min())]
-        return min(cv2.pointPolygonTest(self.hull, (float(c), float(r)), True) for c, r in box) >= margin
 
     def sees(self, row: float, col: float) -> bool:
         return cv2.pointPolygonTest(self.hull, (float(col), float(row)), False) >= 0
@@ -93,7 +89,7 @@ class SurfaceVotes:
         judging = judged.ravel()[pixel] > 0
         normals = facing(depth, K, world_from_camera, pixel)
         z = depth.ravel()[pixel]
-        pixel_mm2 = cover * (z * 1000.0) ** 2 / (K[0, 0] * K[1, 1])
+        pixel_mm2 = cover * pixel_area_mm2(z, K[0, 0], K[1, 1])
         self.frames += 1
         for k, surface in enumerate(self.surfaces):
             idx, cell = surface.cells(points, self.assign_m)

@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 from pydantic import Field
 
+from components.anomalies.edges import pixel_area_mm2
 from components.anomalies.pipeline import AnomalyPipeline, PipelineConfig
 from runtime.node import Node, NodeConfig
 from schemas.capture import Capture
@@ -108,7 +109,7 @@ class AnomalyDetector(Node):
 def _outlines(mask: np.ndarray, depth: np.ndarray, K: np.ndarray) -> list[AnomalyRegion]:
     contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     out = []
-    area_px = (np.where(mask, depth, 0.0) * 1000.0) ** 2 / (K[0, 0] * K[1, 1])
+    area_px = pixel_area_mm2(np.where(mask, depth, 0.0), K[0, 0], K[1, 1])
     for c in contours:
         filled = np.zeros(mask.shape, np.uint8)
         cv2.drawContours(filled, [c], -1, 1, cv2.FILLED)
