@@ -117,7 +117,8 @@ def bench_anomalies(unit, shots) -> dict:
     3-D residual and the merge onto the wall cost on top."""
     from components.anomalies.edges import EdgeConfig, dense_edges, detect
     from components.anomalies.pipeline import PipelineConfig
-    from components.anomalies.relief import ReliefConfig, depth_residual, fused_depth
+    from components.anomalies.relief import ReliefConfig, depth_residual
+    from components.sensing.depth import fused_depth
     from components.anomalies.creases import creases
     from components.anomalies.grid import Surface
     from components.anomalies.merge import SurfaceVotes

@@ -1,8 +1,10 @@
 # Screws, small and fast, for the tests (and a quick look): the fixed sweep of leg B at 0.5 m, the
 # screw detector (Hough + CNN) on every D415 frame, merged across views, then the laser check of
-# each screw found (loose / recessed / ok). The wall has two loose and two recessed screws.
+# each screw found (loose / recessed / ok). The wall has two loose and two recessed screws. Last,
+# the registrar: the overview Kinect frame is its site model, the D415 frames its local model
+# (frame after frame by ICP), CICP between them, and the world-locked defect map.
 name: screws_small
-description: sweep of leg B, screw detection, laser check of each screw (lockstep)
+description: sweep of leg B, screw detection, laser check of each screw, registration (lockstep)
 seed: 7
 stop_when: [sequencer]
 duration_s: 1200
@@ -27,11 +29,11 @@ nodes:
     inputs: {goal: [sweep/goal, screw_check/goal], joint_states: sim/joint_states}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [scan, screws]}
-    inputs: {status: [sweep/status, screw_check/status]}
+    config: {stages: [scan, screws, register]}
+    inputs: {status: [sweep/status, screw_check/status, registrar/status]}
   - name: sweep
     component: components.sweep.node:Sweep
-    config: {faces: [wall_b], rows: 6, columns_per_metre: 2.7, overview: false, speed_scale: 1.0}
+    config: {faces: [wall_b], rows: 6, columns_per_metre: 2.7, overview: true, speed_scale: 1.0}
     inputs: {stage: sequencer/stage, result: arm/result, captures: sim/captures}
   - name: screws
     component: components.screws.node:ScrewDetector
@@ -40,3 +42,8 @@ nodes:
     component: components.screws.checker:ScrewChecker
     config: {speed_scale: 1.0}
     inputs: {stage: sequencer/stage, detections: screws/screws, result: arm/result, captures: sim/captures}
+  - name: registrar
+    component: components.registration.node:Registrar
+    config: {site_stage: scan, from_stage: scan}   # the sweep's overview Kinect frame is the site model
+    inputs: {capture: sim/captures, stage: sequencer/stage, screws: screws/screws,
+             checked_screws: screw_check/screws, screw_frames: screws/frame}

@@ -177,6 +177,7 @@ class ScrewDetection(_Strict):
     accepted: bool = Field(description="probability at or above the detector's threshold")
     state: Literal["unknown", "ok", "loose", "recessed"] = "unknown"
     protrusion_mm: float | None = Field(None, description="head above (+) or below (-) the board, from the lasers")
+    laser_head_m: Vec3 | None = Field(None, description="where the finder's beam met the head (the check's reading)")
 
 
 class ScrewDetections(Message):

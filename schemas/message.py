@@ -119,6 +119,7 @@ def message_type(schema_name: str) -> type[Message]:
     import schemas.map  # noqa: F401
     import schemas.planning  # noqa: F401
     import schemas.inspection  # noqa: F401
+    import schemas.registration  # noqa: F401
 
     try:
         return MESSAGE_TYPES[schema_name]

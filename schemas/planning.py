@@ -8,7 +8,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from schemas.message import Message
 
 Vec3 = tuple[float, float, float]
-Stage = Literal["explore", "nbv", "segment", "scan", "geometry", "screws", "close_scan", "anomalies"]
+Stage = Literal["explore", "nbv", "segment", "scan", "geometry", "screws", "close_scan", "anomalies", "register",
+                "highlight"]
 
 
 class StageCommand(Message):

@@ -163,3 +163,12 @@ class BusWatch:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+@pytest.fixture(scope="session")
+def screws_run(tmp_path_factory) -> Path:
+    """missions/screws_small.yaml run once for every test module that reads it (screws, registration)."""
+    out = tmp_path_factory.mktemp("screws") / "run"
+    proc = qam("run", str(REPO / "missions" / "screws_small.yaml"), "--out", str(out), timeout=900)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    return out

@@ -112,9 +112,7 @@ def _poses(run_dir, topic):
 def test_nodes_are_told_the_belief_and_the_truth_topic_has_the_real_pose(tmp_path, robot):
     """In a run, every capture's manifest carries the believed sensor pose; the truth topic the
     real one. A calibrated robot's belief is a millimetre or two off; a perfect one's is exact."""
-    mission = (REPO / "missions" / "sweep_small.yaml").read_text()
-    mission = mission.replace("clock: {provider: sim, real_time_factor: null, lockstep: true}",
-                              "clock: {provider: sim, real_time_factor: null}")
+    mission = (REPO / "missions" / "sweep_small.yaml").read_text()  # lockstep: free-running, a loaded
     mission = mission.replace("config: {rows: 1, columns_per_metre: 1.0, speed_scale: 1.0}",
                               "config: {rows: 1, columns_per_metre: 0.5, speed_scale: 1.0}")
     if robot == "perfect":

@@ -14,16 +14,6 @@ import pytest
 
 from conftest import REPO, messages, qam
 
-MISSION = REPO / "missions" / "screws_small.yaml"
-
-
-@pytest.fixture(scope="module")
-def screws_run(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("screws") / "run"
-    proc = qam("run", str(MISSION), "--out", str(out), timeout=900)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
-    return out
-
 
 def _truth(run: Path, face: str) -> list[dict]:
     gt = json.loads((run / "scene" / "ground_truth.json").read_text())
@@ -39,7 +29,10 @@ def test_every_screw_of_the_swept_face_is_found_once_and_nothing_else(screws_run
     assert len(truth) >= 10
     d = np.linalg.norm(np.array([t["position_m"] for t in truth])[:, None] - np.array([f["position_m"] for f in found])[None], axis=2)
     assert (d.min(axis=1) < 0.01).all(), f"missed {[t['id'] for t, m in zip(truth, d.min(axis=1)) if m >= 0.01]}"
-    assert (d.min(axis=0) < 0.01).all() and len(found) == len(truth)  # none false, none twice
+    every = np.array([t["position_m"] for t in json.loads((screws_run / "scene" / "ground_truth.json").read_text())["screws"]])
+    d_all = np.linalg.norm(every[:, None] - np.array([f["position_m"] for f in found])[None], axis=2)
+    assert (d_all.min(axis=0) < 0.01).all()  # none false (a wall_a screw at the corner may be seen too)
+    assert len(found) - len(truth) == sum(1 for j in range(len(found)) if d[:, j].min() >= 0.01)  # none twice
     assert max(f["sightings"] for f in found) >= 2  # overlapping frames merged
 
 
@@ -78,9 +71,10 @@ def test_the_rerun_view_shows_the_screws(screws_run, tmp_path):
     assert "/world/screw_check/screws" in paths and "/images/sim/d415_color/screws" in paths, sorted(paths)[:60]
 
 
-def test_the_detector_is_wired_to_the_d415_data_alone():
+def test_the_detector_is_wired_to_the_d415_and_finder_data_alone():
     """A bundle input can ask for some sensors' data only: the Kinect frames of exploration are not
-    even delivered to the screw detector (its frames still carry every sensor's pose)."""
+    even delivered to the screw detector (its frames still carry every sensor's pose); the finders'
+    readings are (they correct the stereo depth)."""
     from components.screws.checker import ScrewChecker
     from components.screws.node import ScrewDetector
     from runtime.executor import input_wiring
@@ -88,7 +82,7 @@ def test_the_detector_is_wired_to_the_d415_data_alone():
 
     mission = parse_mission((REPO / "missions" / "explore.yaml").read_text(), "explore.yaml")
     detector = input_wiring(ScrewDetector, mission.node("screws"), mission)
-    assert {"sim/captures", "sim/d415_color", "sim/d415_depth", "sim/d415_calibration"} <= set(detector)
-    assert not [t for t in detector if "kinect" in t or t == "sim/lrf"]
+    assert {"sim/captures", "sim/d415_color", "sim/d415_depth", "sim/d415_calibration", "sim/lrf"} <= set(detector)
+    assert not [t for t in detector if "kinect" in t]
     checker = input_wiring(ScrewChecker, mission.node("screw_check"), mission)
     assert "sim/lrf" in checker and not [t for t in checker if "kinect" in t or "d415" in t]

@@ -14,7 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from components.anomalies.edges import EdgeConfig, Regions, detect
 from components.anomalies.fusion import FusionConfig
-from components.anomalies.relief import ReliefConfig, depth_residual, fused_depth
+from components.anomalies.relief import ReliefConfig, depth_residual
+from components.sensing.depth import fused_depth
 from components.anomalies.creases import creases
 from components.anomalies.grid import Surface
 from components.anomalies.merge import SurfaceVotes

@@ -66,6 +66,11 @@ class FlatnessMap:
         out[inside] = self.measured[ij[inside, 1], ij[inside, 0]]
         return out
 
+    def cell_points(self) -> np.ndarray:
+        """The measured surface, one point per measured cell (its centre moved by its median
+        deviation along the normal): equal areas, whatever the density of the raw points."""
+        return self.cell_centres() + self.deviation_m[self.measured][:, None] * self.plane.normal
+
     def cell_centres(self) -> np.ndarray:
         """World positions (on the plane) of the measured cells, (n, 3), row-major order."""
         r, c = np.nonzero(self.measured)

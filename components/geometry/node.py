@@ -130,6 +130,10 @@ class GeometryDetector(Node):
             sheet = pts[kept][fmap.on_sheet(pts[kept])]
             plane = pca_plane(sheet).facing(inspector)
             fmap = flatness_map(sheet, plane, c.cell_m, c.step_m)
+            # and once more on one point per cell: the truth's plane weighs by area, raw points weigh
+            # by how many frames overlapped there (seed 7's wall_a: 0.5 pp closer to the truth)
+            plane = pca_plane(fmap.cell_points()).facing(inspector)
+            fmap = flatness_map(sheet, plane, c.cell_m, c.step_m)
             used += len(sheet)
             sid = f"patch_{patch.id}"
             surfaces.append(SurfaceReport(
@@ -137,7 +141,7 @@ class GeometryDetector(Node):
                 area_mm2=fmap.area_m2 * 1e6, not_flat_fraction=fmap.not_flat_fraction(c.threshold_mm * 1e-3),
                 max_deviation_mm=fmap.max_deviation_m(c.min_points) * 1e3, flatness_threshold_mm=c.threshold_mm))
             board = robust_plane(sheet, c.board_scale_m).facing(inspector)
-            offsets = np.abs(board.distance(fmap.cell_centres() + fmap.deviation_m[fmap.measured][:, None] * plane.normal))
+            offsets = np.abs(board.distance(fmap.cell_points()))
             boards.append(BoardPlane(surface=sid, normal=tuple(board.normal.tolist()), centroid_m=tuple(board.centroid.tolist()),
                                      max_offset_mm=float(np.sort(offsets)[-min(2, len(offsets))] * 1e3),
                                      tilt_from_pca_deg=float(np.degrees(np.arccos(np.clip(board.normal @ plane.normal, -1, 1))))))

@@ -78,11 +78,24 @@ def frustum_box(spec: GridSpec, T: np.ndarray, K: np.ndarray, width: int, height
     return np.maximum(lo, 0), np.minimum(hi + 1, spec.shape)
 
 
+def pinhole_depth(camera: Camera, depth: np.ndarray, max_range_m: float, edge_filter: bool = True) -> np.ndarray:
+    """The frame's usable depth as a pinhole image: beyond ``max_range_m`` dropped, flying pixels at
+    depth steps dropped, undistorted."""
+    depth = np.where(np.isfinite(depth) & (depth <= max_range_m), depth, 0).astype(np.float32)
+    return camera.undistort(drop_edges(depth) if edge_filter else depth)
+
+
+def world_points(camera: Camera, depth: np.ndarray, T_world_cam: np.ndarray, max_range_m: float = 4.5,
+                 edge_filter: bool = True) -> np.ndarray:
+    """(n, 3) world points of a depth frame, through the pose ``T_world_cam``."""
+    pts = back_project(pinhole_depth(camera, depth, max_range_m, edge_filter), camera.K)
+    return pts @ T_world_cam[:3, :3].T + T_world_cam[:3, 3]
+
+
 def measure(spec: GridSpec, camera: Camera, depth: np.ndarray, T_world_cam: np.ndarray,
             max_range_m: float = 4.5, edge_filter: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """(hits, misses): flat voxel indices a frame saw occupied, and saw through."""
-    depth = np.where(np.isfinite(depth) & (depth <= max_range_m), depth, 0).astype(np.float32)
-    depth = camera.undistort(drop_edges(depth) if edge_filter else depth)
+    depth = pinhole_depth(camera, depth, max_range_m, edge_filter)
     K = camera.K
     R, t = T_world_cam[:3, :3], T_world_cam[:3, 3]
     pts = back_project(depth, K) @ R.T + t

@@ -36,9 +36,12 @@ class ScrewChecker(StagePlanner):
         standoff_m: float = Field(0.25, gt=0.06, lt=1.9, description="finder to wall")
         alternatives: list[tuple[float, float, float]] = Field(
             [(0.25, 0.0, 25.0), (0.25, 25.0, 0.0), (0.25, -25.0, 0.0), (0.4, 30.0, 0.0), (0.4, -30.0, 0.0),
-             (0.4, 0.0, 30.0), (0.25, 25.0, 25.0), (0.25, -25.0, 25.0)],
+             (0.4, 0.0, 30.0), (0.25, 25.0, 25.0), (0.25, -25.0, 25.0), (0.4, 40.0, 0.0), (0.4, -40.0, 0.0),
+             (0.4, 50.0, 0.0), (0.4, -50.0, 0.0)],
             description="when the square view cannot be taken (an inside corner, the floor): (standoff m, "
-                        "yaw deg about the vertical, pitch deg from above), tried in turn")
+                        "yaw deg about the vertical, pitch deg from above), tried in turn; the wide yaws "
+                        "are for a screw a few cm from an inside corner, where the kit would touch the "
+                        "other wall (the map's 5 cm voxels and the arm's clearance put it ~8 cm nearer)")
         beside_m: float = Field(0.015, gt=0.006, description="the board readings, this far to each side")
         loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
         recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
@@ -163,7 +166,8 @@ class ScrewChecker(StagePlanner):
         wall = self._wall_at(np.array(s.position_m))
         p = protrusion_mm(got[0], got[1:], np.array(wall.normal))
         self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
-                                                                                  self.config.recessed_mm)})
+                                                                                  self.config.recessed_mm),
+                                               "laser_head_m": tuple(float(v) for v in got[0])})
         self.log(f"{s.id}: {p:+.2f} mm -> {self.checked[i].state}")
         self.publish("screws", ScrewDetections(header=Header(stamp_ns=self.now(), frame_id="world"),
                                                screws=self.checked, frames=self.detections.frames,

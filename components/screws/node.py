@@ -16,6 +16,7 @@ from components.screws.detect import FrameDetector
 from components.screws.hough import HoughConfig
 from components.screws.merge import ScrewMerger
 from components.screws.model import WEIGHTS_DIR
+from components.sensing.depth import fused_depth
 from runtime.node import Node, NodeConfig
 from schemas.capture import Capture
 from schemas.header import Header
@@ -34,7 +35,7 @@ class ScrewDetector(Node):
                                    "(a screw head is a few pixels there: the paper's screw standoff)")
 
     inputs = {"capture": Capture}
-    bundle_sensors = {"capture": frozenset({"d415"})}  # not the Kinect frames of exploration
+    bundle_sensors = {"capture": frozenset({"d415", "lrf"})}  # not the Kinect frames of exploration
     outputs = {"frame": ScrewFrame, "screws": ScrewDetections}
 
     def setup(self) -> None:
@@ -51,6 +52,10 @@ class ScrewDetector(Node):
         valid = depth[depth > 0]
         if not len(valid) or float(np.median(valid)) > self.config.max_range_m:
             return
+        finders = cap.get("lrf")
+        if finders is not None and finders.ranges is not None:  # stereo reads short: the finders correct it
+            depth, _ = fused_depth(depth, f.K(), f.distortion(), f.pose, finders.ranges, 1.5 * self.config.max_range_m,
+                                   plane=False)
         candidates, sightings = self.detector.detect(cap.capture_id, rgb, depth, f.K(), f.distortion(), f.pose)
         self.frames += 1
         header = Header(stamp_ns=cap.header.stamp_ns, frame_id=f.frame_id)

@@ -80,13 +80,16 @@ def correlated_noise(shape: tuple[int, int], window_px: int, correlated: float, 
 
 
 def kinect_depth(hits: Hits, unit: CameraUnit, caster: Raycaster, origin: np.ndarray, rotation: np.ndarray,
-                 rng: np.random.Generator) -> np.ndarray:
+                 rng: np.random.Generator, multipath: bool = True) -> np.ndarray:
+    """``multipath`` False: noise and flying pixels only (benchmarks isolating other effects)."""
     m = unit.model
     z = hits.depth.astype(np.float64)
     valid = np.isfinite(z) & (z >= m.min_m) & (z <= m.max_m) & (hits.incidence > KINECT_MIN_INCIDENCE)
     z = np.where(valid, z, 0.0)
-    bias, rejected = multipath_bias(hits.points, hits.normals, z, valid, origin, rotation, unit.true_K, caster)
-    valid &= ~rejected
+    bias = 0.0
+    if multipath:
+        bias, rejected = multipath_bias(hits.points, hits.normals, z, valid, origin, rotation, unit.true_K, caster)
+        valid &= ~rejected
     theta = np.arccos(np.clip(hits.incidence, 0, 1))
     noisy = z + bias + rng.normal(0.0, 1.0, z.shape) * kinect_sigma_m(z, theta)
     noisy, valid = flying_pixels(noisy, valid, rng, 1, 0.5, 0.2)

@@ -1,0 +1,125 @@
+"""The world-locked defect map: every detection once, moved by the registration, with its uncertainty.
+
+The detectors already merged their sightings across views (by world position from the believed
+poses); here each becomes one ``Defect`` whose position is re-derived through the registration:
+
+- a screw from its sightings: each sighting's point corrected by the common-source correction of
+  the frame it was seen in, averaged (sightings are matched to the screw within ``match_m``); a
+  laser-checked screw takes its height off the wall from the point the finder's beam met its
+  head (exact to half a millimetre; stereo reads a millimetre or two short), its place along the
+  wall from the sightings;
+- an anomaly (crack, discoloration) or a volumetric defect from its centroid, by the correction
+  blended from the frames nearest it (``LocalModel.correction_at``);
+- a not-flat region: the flatness map's cells beyond the threshold, joined into regions (cells
+  touching, scipy's connected components), each at least ``min_region_mm2``; its position is the
+  region's centroid on the surface.
+
+Then the world lock (``world_lock``). The uncertainty is the detection's own spread and the lock's
+(the calibration the registration could not remove) added in quadrature.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from components.registration.icp import transform_points
+from components.registration.local_model import LocalModel
+from schemas.inspection import AnomalyDetections, GeometryReport, ScrewDetections, ScrewFrame
+from schemas.map import cloud_values
+from schemas.registration import Defect
+from schemas.sensors import PointCloud
+
+
+class DefectConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    match_m: float = Field(0.01, gt=0, description="a sighting within this of a screw is of it")
+    min_region_mm2: float = Field(2500.0, ge=0, description="smaller not-flat regions are not reported")
+    anomaly_sigma_mm: float = Field(0.5, ge=0, description="an anomaly centroid's own spread (1 mm grid)")
+
+
+def _vec(p) -> tuple[float, float, float]:
+    return tuple(float(v) for v in np.asarray(p, float).reshape(3))
+
+
+class DefectMapper:
+    def __init__(self, model: LocalModel, lock: np.ndarray, lock_sigma_mm: float, config: DefectConfig = DefectConfig()):
+        self.model, self.lock, self.lock_sigma_mm, self.config = model, lock, lock_sigma_mm, config
+
+    def _place(self, p: np.ndarray, T: np.ndarray | None = None) -> np.ndarray:
+        T = self.model.correction_at(p) if T is None else T
+        return transform_points(self.lock @ T, np.asarray(p, float)[None])[0]
+
+    def _std(self, own_mm: float) -> float:
+        return float(np.hypot(own_mm, self.lock_sigma_mm))
+
+    def screws(self, dets: ScrewDetections, frames: list[ScrewFrame], topic: str) -> list[Defect]:
+        sightings = [(f.capture_id, np.array(s.position_m)) for f in frames for s in f.sightings
+                     if s.position_m is not None]
+        where = np.array([p for _, p in sightings]).reshape(-1, 3)
+        tree = cKDTree(where) if len(where) else None
+        out = []
+        for s in dets.accepted:
+            believed = np.array(s.position_m)
+            near = tree.query_ball_point(believed, self.config.match_m) if tree is not None else []
+            placed = [self._place(sightings[i][1], self.model.correction(sightings[i][0])) for i in near]
+            pos = np.mean(placed, axis=0) if placed else self._place(believed)
+            spread = float(np.linalg.norm(np.std(placed, axis=0)) * 1e3 / np.sqrt(len(placed))) if len(placed) > 1 \
+                else s.position_std_mm
+            n = self.model.normal_at(believed)
+            if s.laser_head_m is not None and n is not None:  # along the wall, the camera's sightings; off it,
+                head = transform_points(self.lock, np.array(s.laser_head_m)[None])[0]  # the finder's reading
+                pos = pos + n * float(n @ (head - pos))
+            out.append(Defect(id=s.id, kind="screw", source=f"{topic}:{s.id}", position_m=_vec(pos),
+                              believed_m=_vec(believed), position_std_mm=self._std(spread), frames=s.sightings,
+                              state=s.state, size_mm=s.protrusion_mm))
+        return out
+
+    def anomalies(self, dets: AnomalyDetections, topic: str) -> list[Defect]:
+        normals = {g.surface: g.normal for g in dets.grids}
+        out = []
+        for a in dets.accepted:
+            out.append(Defect(id=a.id, kind=a.kind, source=f"{topic}:{a.id}", surface=a.surface,
+                              position_m=_vec(self._place(np.array(a.centroid_m))), believed_m=_vec(a.centroid_m),
+                              position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(a.surface),
+                              frames=a.frames, area_mm2=a.area_mm2))
+        for v in dets.volumetric:
+            out.append(Defect(id=v.id, kind="volumetric", source=f"{topic}:{v.id}", surface=v.surface,
+                              position_m=_vec(self._place(np.array(v.centroid_m))), believed_m=_vec(v.centroid_m),
+                              position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(v.surface),
+                              area_mm2=v.area_mm2, size_mm=v.height_mm))
+        return out
+
+    def not_flat(self, report: GeometryReport, flatness: PointCloud, topic: str) -> list[Defect]:
+        cells = flatness.xyz().astype(np.float64)
+        if not len(cells) or not report.surfaces:
+            return []
+        dev = cloud_values(flatness, "deviation_mm").astype(float)
+        threshold = report.surfaces[0].flatness_threshold_mm
+        cell_m = float(np.median(cKDTree(cells).query(cells[: min(len(cells), 5000)], k=2)[0][:, 1]))
+        beyond = np.flatnonzero(np.abs(dev) > threshold)
+        if not len(beyond):
+            return []
+        pts = cells[beyond]
+        pairs = cKDTree(pts).query_pairs(1.5 * cell_m, output_type="ndarray")
+        graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(pts), len(pts)))
+        _, label = connected_components(graph, directed=False)
+        planes = [(s.id, np.array(s.normal), np.array(s.centroid_m)) for s in report.surfaces]
+        out = []
+        for k in range(label.max() + 1):
+            idx = np.flatnonzero(label == k)
+            area = len(idx) * (cell_m * 1e3) ** 2
+            if area < self.config.min_region_mm2:
+                continue
+            d = dev[beyond[idx]]
+            sid, n, c = min(planes, key=lambda pl: abs(float((pts[idx].mean(0) - pl[2]) @ pl[1])))
+            surface_pts = pts[idx] + (d[:, None] * 1e-3) * n  # the cells are on the plane; the wall is off it
+            centre = surface_pts.mean(axis=0)
+            peak = float(d[np.argmax(np.abs(d))])
+            out.append(Defect(id=f"not_flat_{len(out):02d}", kind="not_flat", source=f"{topic}:{sid}", surface=sid,
+                              position_m=_vec(self._place(centre)), believed_m=_vec(centre),
+                              position_std_mm=self._std(cell_m * 1e3 / np.sqrt(12)), normal=_vec(n),
+                              area_mm2=area, size_mm=peak))
+        return out

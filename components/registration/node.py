@@ -1,0 +1,191 @@
+"""The registrar: detections onto one world-locked site model (paper Sec. II-C).
+
+It listens to every capture bundle from the start:
+
+- during stage 1 (``site_stage``) the Kinect frames, lifted through their believed poses, make the
+  *site model* (``site_m`` spacing), the sparse cross-source target;
+- from ``from_stage`` on (the scan) the D415 frames are registered one after the other onto the
+  *local dense model* they build (``local_model``: ICP, common source), each frame's correction
+  kept;
+- the detectors' results (screws with their per-frame sightings, anomalies, the geometry report
+  and its flatness map) are kept as they come.
+
+When the sequencer starts its stage (``register``), the local model is registered onto the site
+model by Cluster ICP (``cicp``), the result fused with what the robot's calibration guarantees
+(``world_lock``), and every detection becomes one entry of the world-locked defect map
+(``defects``). Publishes ``registration`` (per-frame corrections, the site registration),
+``defects``, ``model`` and ``site`` (the two clouds, for the viewer) and its stage status. A pure
+function of its inputs: ``qam replay --verify`` re-runs it exactly.
+"""
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from components.mapping.integrate import Camera, world_points
+from components.registration.cicp import CICPConfig, cicp, surfels_of, thinned
+from components.registration.defects import DefectConfig, DefectMapper
+from components.registration.icp import pose_error
+from components.registration.local_model import LocalModel, LocalModelConfig
+from components.registration.world_lock import fuse, prior_sigma
+from runtime.node import Node, NodeConfig
+from schemas.capture import Capture, SensorFrame
+from schemas.header import Header
+from schemas.inspection import AnomalyDetections, GeometryReport, ScrewDetections, ScrewFrame
+from schemas.map import voxel_cloud
+from schemas.planning import StageCommand, StageStatus
+from schemas.registration import DefectMap, RegistrationReport, SiteRegistration
+from schemas.sensors import PointCloud
+
+
+def _matrix(T: np.ndarray) -> tuple:
+    return tuple(tuple(float(v) for v in row) for row in T)
+
+
+class Registrar(Node):
+    stage = "register"
+
+    class Config(NodeConfig):
+        site_stage: str = Field("explore", description="the stage whose Kinect frames make the site model")
+        site_sensor: str = "kinect"
+        site_m: float = Field(0.02, gt=0.002, description="the site model's spacing")
+        from_stage: str = Field("scan", description="D415 frames from this stage on make the local model")
+        dense_sensor: str = "d415"
+        max_range_m: dict[str, float] = Field({"kinect": 4.5, "d415": 1.0}, description="returns beyond are not used")
+        local: LocalModelConfig = Field(default_factory=LocalModelConfig)
+        cicp: CICPConfig = Field(default_factory=CICPConfig)
+        lock: str = Field("robot", pattern="^(robot|site)$", description="robot: CICP fused with the calibration's "
+                          "prior (a calibrated track robot keeps its frame); site: CICP's transform applied whole")
+        site_sigma_mm: float = Field(20.0, gt=0, description="the site model's own accuracy (the Kinect's multipath "
+                                     "makes the mockup's inside corner 1-4 cm too far: bench/registration.py)")
+        defects: DefectConfig = Field(default_factory=DefectConfig)
+        display_m: float = Field(0.01, gt=0, description="the clouds published for the viewer are thinned to this")
+
+    inputs = {"capture": Capture, "stage": StageCommand, "screws": ScrewDetections, "checked_screws": ScrewDetections,
+              "screw_frames": ScrewFrame, "anomalies": AnomalyDetections, "geometry": GeometryReport,
+              "flatness": PointCloud}
+    optional_inputs = frozenset({"screws", "checked_screws", "screw_frames", "anomalies", "geometry", "flatness"})
+    bundle_sensors = {"capture": frozenset({"kinect", "d415"})}
+    outputs = {"registration": RegistrationReport, "defects": DefectMap, "model": PointCloud, "site": PointCloud,
+               "status": StageStatus}
+
+    def setup(self) -> None:
+        self.stage_now = ""
+        self.dense_on = False
+        self.site_chunks: list[np.ndarray] = []
+        self.model = LocalModel(self.config.local)
+        self.cameras: dict[str, Camera] = {}
+        self.screws: dict[str, ScrewDetections] = {}
+        self.screw_frames: list[ScrewFrame] = []
+        self.anomalies: AnomalyDetections | None = None
+        self.geometry: GeometryReport | None = None
+        self.flatness: PointCloud | None = None
+        self.finished = False
+
+    # --- inputs --------------------------------------------------------------------------------
+    def on_stage(self, cmd: StageCommand) -> None:
+        if cmd.command != "start":
+            return
+        self.stage_now = cmd.stage
+        if cmd.stage == self.config.from_stage:
+            self.dense_on = True
+        if cmd.stage == self.stage and not self.finished:
+            self.finish()
+
+    def on_capture(self, cap: Capture) -> None:
+        c = self.config
+        if self.stage_now == c.site_stage and (f := cap.get(c.site_sensor)) is not None and f.depth is not None:
+            self.site_chunks.append(thinned(self._lift(f), c.site_m))
+        if self.dense_on and not self.finished and (f := cap.get(c.dense_sensor)) is not None and f.depth is not None:
+            pts = self._lift(f)
+            if len(pts) > 1000:
+                self.model.add(cap.capture_id, pts)
+
+    def on_screws(self, msg: ScrewDetections) -> None:
+        self.screws["screws"] = msg
+
+    def on_checked_screws(self, msg: ScrewDetections) -> None:  # the laser check's: with states
+        self.screws["checked_screws"] = msg
+
+    def on_screw_frames(self, msg: ScrewFrame) -> None:
+        self.screw_frames.append(msg)
+
+    def on_anomalies(self, msg: AnomalyDetections) -> None:
+        self.anomalies = msg
+
+    def on_geometry(self, msg: GeometryReport) -> None:
+        self.geometry = msg
+
+    def on_flatness(self, msg: PointCloud) -> None:
+        self.flatness = msg
+
+    def _lift(self, f: SensorFrame) -> np.ndarray:
+        cam = self.cameras.get(f.sensor)
+        if cam is None:
+            calib = f.calibration
+            cam = self.cameras[f.sensor] = Camera(f.K(), f.distortion(), calib.width, calib.height)
+        return world_points(cam, f.depth_array(), f.pose, self.config.max_range_m.get(f.sensor, 4.5))
+
+    # --- the stage -----------------------------------------------------------------------------
+    def finish(self) -> None:
+        self.finished = True
+        c = self.config
+        local = self.model.points
+        site = thinned(np.concatenate(self.site_chunks), c.site_m) if self.site_chunks else np.zeros((0, 3))
+        header = Header(stamp_ns=self.now(), frame_id="world")
+        report = RegistrationReport(header=header, frames=self.model.frames, local_points=len(local),
+                                    site_points=len(site), lock=c.lock)
+        prior_mm, prior_deg = prior_sigma(self.mission.robot)
+        lock = np.eye(4)
+        if len(local) > 1000 and len(site) > 1000:
+            report.site, lock = self._register_site(local, site, prior_mm, prior_deg)
+        else:
+            self.log(f"no site registration: {len(local)} local and {len(site)} site points", "warning")
+        fused_sigma = float(1 / np.sqrt(1 / prior_mm ** 2 + 1 / c.site_sigma_mm ** 2)) if c.lock == "robot" \
+            else c.site_sigma_mm
+        defects = self._defects(lock, fused_sigma)
+        self.publish("registration", report)
+        self.publish("defects", DefectMap(header=header, defects=defects, lock=c.lock))
+        if len(local):
+            self.publish("model", voxel_cloud(thinned(local, c.display_m), header=header))
+        if len(site):
+            self.publish("site", voxel_cloud(site, header=header))
+        kinds = {}
+        for d in defects:
+            kinds[d.kind] = kinds.get(d.kind, 0) + 1
+        moved = [f.translation_mm for f in self.model.frames]
+        site_text = (f"site CICP {report.site.measured_translation_mm:.1f} mm / {report.site.measured_rotation_deg:.2f} deg"
+                     f" (applied {report.site.applied_translation_mm:.2f} mm)") if report.site else "no site registration"
+        self._status("done", f"{len(self.model.frames)} frames (median correction "
+                             f"{np.median(moved) if moved else 0:.2f} mm), {site_text}; {len(defects)} defects "
+                             + ", ".join(f"{n} {k}" for k, n in sorted(kinds.items())))
+
+    def _register_site(self, local: np.ndarray, site: np.ndarray, prior_mm: float, prior_deg: float):
+        c = self.config
+        site_surfels = surfels_of(site, c.cicp)
+        a = cicp(local, site, config=c.cicp, target_surfels=site_surfels)
+        centre = local.mean(axis=0)
+        radius = float(np.sqrt(((local - centre) ** 2).sum(1).mean()))
+        applied = fuse(a.transform, centre, prior_mm, prior_deg, c.site_sigma_mm, radius, c.lock)
+        (mr, mt), (ar, at) = pose_error(a.transform, np.eye(4), centre), pose_error(applied, np.eye(4), centre)
+        return SiteRegistration(local_surfels=a.source_points, site_surfels=a.target_points, fitness=a.fitness,
+                                rmse_mm=1e3 * a.rmse_m, measured_translation_mm=1e3 * mt, measured_rotation_deg=mr,
+                                applied_translation_mm=1e3 * at, applied_rotation_deg=ar, prior_sigma_mm=prior_mm,
+                                site_sigma_mm=c.site_sigma_mm, measured=_matrix(a.transform),
+                                applied=_matrix(applied)), applied
+
+    def _defects(self, lock: np.ndarray, sigma_mm: float) -> list:
+        mapper = DefectMapper(self.model, lock, sigma_mm, self.config.defects)
+        out = []
+        if self.screws:  # the laser-checked list when there is one (states), else the detector's
+            which = "checked_screws" if "checked_screws" in self.screws else "screws"
+            out += mapper.screws(self.screws[which], self.screw_frames, which)
+        if self.anomalies is not None:
+            out += mapper.anomalies(self.anomalies, "anomalies")
+        if self.geometry is not None and self.flatness is not None:
+            out += mapper.not_flat(self.geometry, self.flatness, "geometry")
+        return out
+
+    def _status(self, state: str, detail: str) -> None:
+        self.log(f"registration {state}: {detail}")
+        self.publish("status", StageStatus(stage=self.stage, state=state, detail=detail))

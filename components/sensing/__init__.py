@@ -1,0 +1,1 @@
+"""Perception shared by the detectors (not a process of its own)."""

@@ -1,0 +1,88 @@
+"""What the registrar says: how the frames and the local model were registered, and the
+world-locked defect map (every defect once, with a world position and its uncertainty).
+
+Transforms are world-frame corrections: a point the robot believed at p is at ``T @ p``.
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+from schemas.inspection import Vec3
+from schemas.message import Message
+
+Matrix4 = tuple[tuple[float, float, float, float], ...]
+DefectKind = Literal["screw", "crack", "discoloration", "not_flat", "volumetric"]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class FrameCorrection(_Strict):
+    """Common-source registration of one dense frame onto the local model built so far."""
+
+    capture_id: str
+    translation_mm: float = Field(ge=0, description="size of the applied correction at the frame's centre")
+    rotation_deg: float = Field(ge=0)
+    constrained: int = Field(ge=0, le=6, description="degrees of freedom the frame's geometry pinned "
+                                                     "(a flat wall alone: 3); only those were corrected")
+    fitness: float = Field(ge=0, le=1, description="share of the frame's points with a model point near")
+    rmse_mm: float = Field(ge=0)
+    centre_m: Vec3 = Field(description="the frame's points' centre (where the correction applies)")
+    transform: Matrix4
+
+
+class SiteRegistration(_Strict):
+    """Cross-source registration (CICP) of the local model onto the stage-1 site model, weighed
+    against what the robot's calibration already guarantees."""
+
+    method: str = "cicp"
+    local_surfels: int = Field(ge=0)
+    site_surfels: int = Field(ge=0)
+    fitness: float = Field(ge=0, le=1)
+    rmse_mm: float = Field(ge=0)
+    measured_translation_mm: float = Field(ge=0, description="the local model -> site model transform CICP found")
+    measured_rotation_deg: float = Field(ge=0)
+    applied_translation_mm: float = Field(ge=0, description="the part of it applied (Gaussian fusion with the prior)")
+    applied_rotation_deg: float = Field(ge=0)
+    prior_sigma_mm: float = Field(ge=0, description="the robot's pose accuracy (its calibration magnitudes)")
+    site_sigma_mm: float = Field(ge=0, description="the site model's own accuracy (its sensor)")
+    measured: Matrix4
+    applied: Matrix4
+
+
+class RegistrationReport(Message):
+    schema_name = "qam.RegistrationReport"
+    frames: list[FrameCorrection] = Field(default_factory=list)
+    site: SiteRegistration | None = None
+    local_points: int = Field(0, ge=0, description="points in the fused local model")
+    site_points: int = Field(0, ge=0, description="points in the stage-1 site model")
+    lock: Literal["robot", "site"] = Field("robot", description="which frame the defects are locked to")
+
+
+class Defect(_Strict):
+    id: str
+    kind: DefectKind
+    source: str = Field(description="the detection it came from (topic:id)")
+    surface: str = ""
+    position_m: Vec3 = Field(description="world position after registration")
+    believed_m: Vec3 = Field(description="the detector's world position (believed poses, before registration)")
+    position_std_mm: float = Field(ge=0, description="1-sigma uncertainty of the position")
+    normal: Vec3 | None = Field(None, description="the surface's normal there, towards the inspector")
+    frames: int = Field(0, ge=0, description="frames that saw it")
+    state: str = Field("", description="screws: ok / loose / recessed / unknown")
+    area_mm2: float | None = None
+    size_mm: float | None = Field(None, description="protrusion, depth or deviation, signed")
+
+
+class DefectMap(Message):
+    """The world-locked defect map: one entry per physical defect."""
+
+    schema_name = "qam.DefectMap"
+    defects: list[Defect] = Field(default_factory=list)
+    lock: Literal["robot", "site"] = "robot"
+
+    def of_kind(self, *kinds: str) -> list[Defect]:
+        return [d for d in self.defects if d.kind in kinds]

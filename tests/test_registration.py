@@ -1,0 +1,107 @@
+"""Registration: ICP and CICP on sim clouds with known transforms, the degeneracy-aware frame
+correction, the world lock, and the registrar end to end (missions/registration_small.yaml: real
+processes, zenoh, MCAP read back, replay --verify)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from components.registration.cicp import CICPConfig, cicp, representatives
+from components.registration.icp import (constrained, estimate_normals, point_to_plane, pose_error,
+                                         transform_of_twist, transform_points)
+from components.registration.local_model import LocalModel
+from components.registration.world_lock import fuse, prior_sigma
+from components.scene.generator import generate
+from components.sim.clouds import CORNER_VIEWS, local_model, perturbation
+from components.sim.render import Raycaster
+from schemas.robot import RobotSpec
+from schemas.scene import SceneSpec
+
+
+@pytest.fixture(scope="module")
+def corner():
+    """A dense model of the mockup's corner (one column of views per wall, floor to top, 4 mm) and
+    the scene it came from."""
+    scene = generate(SceneSpec(room={"obstacles": 0}), 7)
+    caster = Raycaster(scene.meshes)
+    rng = np.random.default_rng(3)
+    views = [v for v in CORNER_VIEWS if v[1] in (1.3, 0.2)]
+    return scene, caster, local_model(scene, caster, rng, views=views, dense_m=0.004)
+
+
+def test_icp_and_cicp_recover_a_known_transform(corner):
+    _, _, dense = corner
+    target, source = dense[::2], dense[1::2]  # two samplings of one surface
+    rng = np.random.default_rng(11)
+    centre = dense.mean(axis=0)
+    for _ in range(2):
+        P = perturbation(1.5, 0.027, centre, rng)
+        moved = transform_points(P, source)
+        icp = point_to_plane(moved, target, estimate_normals(target, 0.02)).transform
+        clustered = cicp(moved, target, config=CICPConfig(voxel_m=0.03)).transform
+        for T in (icp, clustered):
+            rot, trans = pose_error(T, np.linalg.inv(P), centre)
+            assert rot < 0.03 and trans < 5e-4, (rot, trans)
+
+
+def test_cicp_keeps_one_representative_per_surface_and_voxel():
+    """Two walls meeting inside one voxel give two clusters; density does not change how many."""
+    rng = np.random.default_rng(0)
+    for n in (200, 20_000):
+        a = np.column_stack([rng.uniform(0, 0.1, n), np.zeros(n), rng.uniform(0, 0.1, n)])  # y = 0 wall
+        b = np.column_stack([np.full(n, 0.1), rng.uniform(0, 0.1, n), rng.uniform(0, 0.1, n)])  # x = 0.1 wall
+        pts = np.vstack([a, b])
+        normals = np.vstack([np.tile([0, 1.0, 0], (n, 1)), np.tile([1.0, 0, 0], (n, 1))])
+        s = representatives(pts, normals, voxel_m=0.2)
+        assert len(s) == 2
+        assert sorted(np.argmax(np.abs(s.normals), axis=1).tolist()) == [0, 1]
+
+
+def test_a_flat_frame_is_corrected_only_where_its_geometry_pins_it():
+    rng = np.random.default_rng(1)
+    plane = np.column_stack([rng.uniform(-0.3, 0.3, 5000), rng.uniform(-0.2, 0.2, 5000), np.zeros(5000)])
+    normals = np.tile([0, 0, 1.0], (len(plane), 1))
+    centre = plane.mean(axis=0)
+    slide_and_lift = transform_of_twist(np.array([0.0, 0.0, 0.01, 0.004, -0.003, 0.002]), centre)
+    T, dof = constrained(slide_and_lift, plane, normals, centre)
+    assert dof == 3  # the offset along the normal and the two tilts; not the slide, not the turn
+    assert np.allclose(T[:3, 3] - (T[:3, :3] @ centre - centre), [0, 0, 0.002], atol=1e-9)
+    assert np.allclose(T[:3, :3], np.eye(3))
+    box = np.vstack([plane, plane[:, [2, 0, 1]] + [0.3, 0, 0.2], plane[:, [1, 2, 0]] + [0, 0.2, 0.2]])
+    box_normals = np.vstack([normals, normals[:, [2, 0, 1]], normals[:, [1, 2, 0]]])
+    T, dof = constrained(slide_and_lift, box, box_normals, box.mean(axis=0))
+    assert dof == 6 and np.allclose(T, slide_and_lift)
+
+
+def test_frames_registered_onto_the_model_come_closer_to_the_truth(corner):
+    """Overlapping frames of the corner, each put 1.5 mm / 0.05 deg off (as a believed pose is),
+    registered one after the other onto the model: off the surface (what flatness and relief
+    measure) they end up much nearer the truth than they were believed."""
+    scene, caster, _ = corner
+    rng = np.random.default_rng(5)
+    views = [(face, s, t) for face, s in (("wall_a", 1.25), ("wall_b", 0.25)) for t in (0.15, 0.45, 0.75, 1.05)]
+    model = LocalModel()
+    before, after = [], []
+    for k, view in enumerate(views):
+        true_pts = local_model(scene, caster, rng, views=[view], dense_m=0.003)
+        error = np.eye(4) if k == 0 else perturbation(0.05, 0.0015, true_pts.mean(axis=0), rng)
+        fc = model.add(f"f{k}", transform_points(error, true_pts))
+        if k:
+            normals = estimate_normals(true_pts, 0.015)
+            off = lambda T: np.median(np.abs(np.einsum("ij,ij->i", transform_points(T, true_pts) - true_pts, normals)))  # noqa: E731
+            before.append(off(error))
+            after.append(off(np.array(fc.transform) @ error))
+    assert np.median(after) < 0.5 * np.median(before), (before, after)
+    assert all(f.constrained >= 3 for f in model.frames[1:]), [f.constrained for f in model.frames]
+
+
+def test_the_world_lock_weighs_the_site_against_the_calibration():
+    centre = np.array([3.0, 1.2, 1.0])
+    measured = transform_of_twist(np.array([0.0, 0.0, 0.004, 0.02, 0.0, 0.0]), centre)  # 20 mm, 0.23 deg
+    track_mm, track_deg = prior_sigma(RobotSpec())
+    assert 0.5 < track_mm < 2.0 and 0.03 < track_deg < 0.1
+    kept = fuse(measured, centre, track_mm, track_deg, site_mm=20.0, radius_m=0.8)
+    assert pose_error(kept, np.eye(4), centre)[1] < 1e-4  # a calibrated track robot keeps its frame
+    mobile = fuse(measured, centre, 100.0, 5.0, site_mm=20.0, radius_m=0.8)
+    assert abs(pose_error(mobile, np.eye(4), centre)[1] - 0.02 * 100 ** 2 / (100 ** 2 + 20 ** 2)) < 1e-4
+    assert np.allclose(fuse(measured, centre, track_mm, track_deg, 20.0, 0.8, lock="site"), measured)

@@ -1,0 +1,55 @@
+"""The registrar under the runtime, whole: missions/screws_small.yaml (its last stage registers the
+D415 frames onto each other, the local model onto the overview's site model, and maps the
+defects), read back from its recording and compared with the truth the scene exported."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+
+from conftest import messages, qam
+
+
+def test_every_checked_screw_is_one_world_locked_defect_within_5_mm_of_the_truth(screws_run):
+    """Despite the configured robot errors (the mission's ``robot: {}``, the defaults), the
+    registered positions land within 5 mm of the true heads, nearer than the detector's own."""
+    checked = [d for d in messages(screws_run, "screw_check/screws")[-1]["screws"] if d["accepted"]]
+    defects = messages(screws_run, "registrar/defects")[-1]
+    screws = [d for d in defects["defects"] if d["kind"] == "screw"]
+    assert len(screws) == len(checked) >= 10 and {d["id"] for d in screws} == {c["id"] for c in checked}
+    truth = json.loads((screws_run / "scene" / "ground_truth.json").read_text())["screws"]
+    T = np.array([t["position_m"] for t in truth])
+    registered, believed = [], []
+    for d in screws:
+        k = int(np.argmin(np.linalg.norm(T - d["position_m"], axis=1)))
+        registered.append(1e3 * np.linalg.norm(T[k] - d["position_m"]))
+        believed.append(1e3 * np.linalg.norm(T[k] - d["believed_m"]))
+        assert d["state"] == truth[k]["state"] and 0 < d["position_std_mm"] < 5
+    assert max(registered) < 5.0, registered
+    assert np.median(registered) < np.median(believed), (registered, believed)
+
+
+def test_the_frames_and_the_site_are_registered_and_reported(screws_run):
+    report = messages(screws_run, "registrar/registration")[-1]
+    captures = [m for m in messages(screws_run, "sim/captures") if m["capture_id"].startswith("wall_b")]
+    assert [f["capture_id"] for f in report["frames"]] == [c["capture_id"] for c in captures]
+    corrected = [f for f in report["frames"] if f["constrained"]]
+    assert len(corrected) >= len(report["frames"]) // 2
+    assert all(f["translation_mm"] < 8 and f["rotation_deg"] < 0.5 for f in report["frames"])
+    site = report["site"]
+    assert site["local_surfels"] > 500 and site["site_surfels"] > 100 and report["site_points"] > 1000
+    # the Kinect's multipath puts the site model centimetres off the mockup: measured, not applied
+    assert site["measured_translation_mm"] > site["applied_translation_mm"] and site["applied_translation_mm"] < 0.5
+    clouds = messages(screws_run, "registrar/model"), messages(screws_run, "registrar/site")
+    assert all(len(c) == 1 for c in clouds)
+    summary = {s["stage"]: s for s in messages(screws_run, "sequencer/summary")}
+    assert summary["register"]["state"] == "done"
+
+
+def test_replay_verify_reproduces_the_registrar(screws_run, tmp_path):
+    copy = tmp_path / "run"
+    shutil.copytree(screws_run, copy)
+    proc = qam("replay", str(copy), "--verify", "registrar", timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "\u2713 registrar: " in proc.stdout + proc.stderr
