@@ -2,7 +2,8 @@
 # screw detector (Hough + CNN) on every D415 frame, merged across views, then the laser check of
 # each screw found (loose / recessed / ok). The wall has two loose and two recessed screws. Last,
 # the registrar: the overview Kinect frame is its site model, the D415 frames its local model
-# (frame after frame by ICP), CICP between them, and the world-locked defect map.
+# (frame after frame by ICP), CICP between them, and the world-locked defect map; the laser
+# cross-line then points at each defect in turn.
 name: screws_small
 description: sweep of leg B, screw detection, laser check of each screw, registration (lockstep)
 seed: 7
@@ -23,14 +24,14 @@ nodes:
   - name: sim
     component: components.sim.node:Sim
     config: {d415_scale: 0.5, observable_poses: 0}
-    inputs: {trajectory: arm/trajectory, capture: [sweep/capture, screw_check/capture]}
+    inputs: {trajectory: arm/trajectory, capture: [sweep/capture, screw_check/capture, highlight/capture]}
   - name: arm
     component: components.arm.controller:ArmController
-    inputs: {goal: [sweep/goal, screw_check/goal], joint_states: sim/joint_states}
+    inputs: {goal: [sweep/goal, screw_check/goal, highlight/goal], joint_states: sim/joint_states}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [scan, screws, register]}
-    inputs: {status: [sweep/status, screw_check/status, registrar/status]}
+    config: {stages: [scan, screws, register, highlight]}
+    inputs: {status: [sweep/status, screw_check/status, registrar/status, highlight/status]}
   - name: sweep
     component: components.sweep.node:Sweep
     config: {faces: [wall_b], rows: 6, columns_per_metre: 2.7, overview: true, speed_scale: 1.0}
@@ -47,3 +48,7 @@ nodes:
     config: {site_stage: scan, from_stage: scan}   # the sweep's overview Kinect frame is the site model
     inputs: {capture: sim/captures, stage: sequencer/stage, screws: screws/screws,
              checked_screws: screw_check/screws, screw_frames: screws/frame}
+  - name: highlight
+    component: components.highlight.node:Highlighter
+    config: {speed_scale: 1.0}
+    inputs: {stage: sequencer/stage, defects: registrar/defects, result: arm/result, captures: sim/captures}

@@ -78,6 +78,8 @@ class View(BaseModel):
     patch: int | None = None
     status: Literal["planned", "reached", "skipped"] = "planned"
     detail: str = ""
+    target: str = Field("", description="what the view is for (a screw, a defect id)")
+    capture_id: str = Field("", description="the capture taken there, once reached")
 
 
 class ViewPlan(Message):

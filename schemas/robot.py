@@ -144,6 +144,8 @@ class CaptureTruth(Message):
     light_kelvin: float | None = None
     ambient: float | None = None
     exposure_gain: float | None = None
+    laser_hit_m: Vec3 | None = Field(None, description="where the laser cross-line's beam really met a surface then")
+    laser_hit_surface: str = Field("", description="the scene object it met")
 
 
 class LaserRanges(Message):

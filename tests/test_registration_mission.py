@@ -53,3 +53,14 @@ def test_replay_verify_reproduces_the_registrar(screws_run, tmp_path):
     proc = qam("replay", str(copy), "--verify", "registrar", timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "\u2713 registrar: " in proc.stdout + proc.stderr
+
+
+def test_the_laser_cross_lands_within_5_mm_of_every_defect_it_points_at(screws_run):
+    from components.evaluate.registration import evaluate
+
+    result = evaluate(screws_run)
+    plan = messages(screws_run, "highlight/plan")[-1]["views"]
+    assert len(plan) == result["defects"] and all(v["status"] == "reached" and v["capture_id"] for v in plan)
+    errors = [h["error_mm"] for h in result["laser"]]
+    assert len(errors) == result["defects"] and all(e is not None and e < 5.0 for e in errors), errors
+    assert all(h["surface"].startswith("screw_") for h in result["laser"])  # on the heads, not beside them

@@ -36,6 +36,17 @@ def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return np.column_stack([x, np.cross(z, x), z])
 
 
+def oblique_eye(target: np.ndarray, normal: np.ndarray, along: np.ndarray, standoff_m: float, yaw_deg: float,
+                pitch_deg: float) -> np.ndarray:
+    """An eye ``standoff_m`` from ``target``, turned ``yaw_deg`` from the surface's ``normal`` towards
+    ``along`` (in the surface) and ``pitch_deg`` up: where to look from when the square view is blocked."""
+    n, u = np.asarray(normal, float), np.asarray(along, float)
+    up = np.cross(u, n)
+    up = up if up[2] >= 0 else -up
+    y, p = np.radians(yaw_deg), np.radians(pitch_deg)
+    return np.asarray(target, float) + standoff_m * (np.cos(p) * (np.cos(y) * n + np.sin(y) * u) + np.sin(p) * up)
+
+
 @dataclass
 class ViewChoice:
     """Where to look from (``frame`` at ``position``/``rotation``); ``frame`` None: capture where

@@ -74,6 +74,7 @@ class DefectMapper:
                 pos = pos + n * float(n @ (head - pos))
             out.append(Defect(id=s.id, kind="screw", source=f"{topic}:{s.id}", position_m=_vec(pos),
                               believed_m=_vec(believed), position_std_mm=self._std(spread), frames=s.sightings,
+                              normal=None if n is None else _vec(n),
                               state=s.state, size_mm=s.protrusion_mm))
         return out
 

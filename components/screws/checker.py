@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
-from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at
+from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at, oblique_eye
 from components.planning.tour import order
 from components.screws.laser import beam_point, protrusion_mm, state
 from schemas.capture import Capture
@@ -148,12 +148,8 @@ class ScrewChecker(StagePlanner):
 
     def _alternative(self, view: ViewChoice, k: int) -> ViewChoice:
         standoff, yaw, pitch = self.config.alternatives[k]
-        target, n, u = view.extra["target"], view.extra["normal"], view.extra["u"]
-        up = np.cross(u, n)
-        up = up if up[2] >= 0 else -up
-        y, p = np.radians(yaw), np.radians(pitch)
-        direction = np.cos(p) * (np.cos(y) * n + np.sin(y) * u) + np.sin(p) * up
-        eye = target + standoff * direction
+        target = view.extra["target"]
+        eye = oblique_eye(target, view.extra["normal"], view.extra["u"], standoff, yaw, pitch)
         label = f"{view.label.split(' (')[0]} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})"
         return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame, label,
                           {**view.extra, "option": k + 1}, free_roll=True)

@@ -228,9 +228,13 @@ class Sim(Node):
             header=header, capture_id=capture_id, names=list(LRF_NAMES), distances_m=d.tolist(),
             origins_m=[tuple(believed[n].translation.tolist()) for n in LRF_NAMES],
             directions=[tuple(believed[n].rotation[:, 2].tolist()) for n in LRF_NAMES]))
+        beam = real[SENSOR_FRAMES["laser_cross"]]
+        cross = sensors.laser_hit(self.caster, beam.translation, beam.rotation[:, 2])
         self.publish("_truth/captures", CaptureTruth(
             header=header, capture_id=capture_id, sensor="lrf", frame_id="lrf_0",
-            position_m=tuple(origins[0].tolist()), orientation_xyzw=quat_xyzw(real["lrf_0"].rotation)))
+            position_m=tuple(origins[0].tolist()), orientation_xyzw=quat_xyzw(real["lrf_0"].rotation),
+            laser_hit_m=None if cross is None else tuple(cross[0].tolist()),
+            laser_hit_surface="" if cross is None else cross[2]))
         b = believed["lrf_0"]
         return SensorCapture(sensor="lrf", frame_id="lrf_0", position_m=tuple(b.translation.tolist()),
                              orientation_xyzw=quat_xyzw(b.rotation), parts={"ranges": self._ref("lrf", seq)},

@@ -1,0 +1,108 @@
+"""The registrar and the laser highlight against the truth.
+
+- *Defect world-position error*: each defect of the last ``registrar/defects`` matched to a true
+  defect of its kind (screws to screw heads, cracks and discolorations to anomaly centroids,
+  nearest within ``match_m``); the distance, registered and as the detector believed it.
+- *Laser-hit error*: for each highlight view reached, the true laser hit at its capture (the sim's
+  ``_truth/captures`` of the finders' capture there) against the true position of the defect
+  it targeted (and against the registered position it aimed at: the arm's own pointing error).
+
+    python -m components.evaluate.registration RUN_DIR
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from runtime.recording import Recording
+from schemas.inspection import InspectionReport
+from schemas.planning import ViewPlan
+from schemas.registration import DefectMap
+from schemas.robot import CaptureTruth
+
+
+def last(run_dir: Path, topic: str, model):
+    out = None
+    with Recording(run_dir) as rec:
+        if topic in rec.topics:
+            for m in rec.messages(topics=[topic]):
+                out = model.codec().decode(m.data)
+    return out
+
+
+def _truth_points(truth: InspectionReport) -> dict[str, dict[str, np.ndarray]]:
+    return {"screw": {s.id: np.array(s.position_m) for s in truth.screws},
+            "crack": {a.id: np.array(a.centroid_m) for a in truth.anomalies if a.kind == "crack"},
+            "discoloration": {a.id: np.array(a.centroid_m) for a in truth.anomalies if a.kind == "discoloration"}}
+
+
+def match(defects: DefectMap, truth: InspectionReport, match_m: float = 0.05) -> dict[str, tuple[str, np.ndarray]]:
+    """Defect id -> (true id, true position), nearest of its kind within ``match_m`` (greedy by distance)."""
+    points = _truth_points(truth)
+    pairs = []
+    for d in defects.defects:
+        for tid, p in points.get(d.kind, {}).items():
+            dist = float(np.linalg.norm(p - np.array(d.position_m)))
+            if dist < match_m:
+                pairs.append((dist, d.id, tid, p))
+    out, used = {}, set()
+    for dist, did, tid, p in sorted(pairs, key=lambda x: x[0]):
+        if did not in out and tid not in used:
+            out[did] = (tid, p)
+            used.add(tid)
+    return out
+
+
+def laser_hits(run_dir: Path) -> list[dict]:
+    """(defect id, capture, true hit point) of every reached highlight view: the sim's truth of that
+    capture says where the cross-line's beam really met the wall at that moment."""
+    plan = last(run_dir, "highlight/plan", ViewPlan)
+    if plan is None:
+        return []
+    wanted = {v.capture_id: v.target for v in plan.views if v.status == "reached" and v.capture_id}
+    hits = []
+    with Recording(run_dir) as rec:
+        for m in rec.messages(topics=["sim/_truth/captures"]):
+            t = CaptureTruth.codec().decode(m.data)
+            if t.capture_id in wanted and t.sensor == "lrf":
+                hits.append({"defect": wanted[t.capture_id], "capture_id": t.capture_id,
+                             "point_m": t.laser_hit_m, "surface": t.laser_hit_surface})
+    return hits
+
+
+def evaluate(run_dir: Path, match_m: float = 0.05) -> dict:
+    run_dir = Path(run_dir)
+    defects = last(run_dir, "registrar/defects", DefectMap)
+    if defects is None:
+        raise ValueError(f"{run_dir}: no registrar/defects in the recording (was a registrar wired?)")
+    truth = InspectionReport.model_validate_json((run_dir / "scene" / "ground_truth.json").read_text())
+    matched = match(defects, truth, match_m)
+    by_id = {d.id: d for d in defects.defects}
+    rows = []
+    for did, (tid, p) in matched.items():
+        d = by_id[did]
+        rows.append({"defect": did, "kind": d.kind, "truth": tid, "error_mm": float(1e3 * np.linalg.norm(np.array(d.position_m) - p)),
+                     "believed_error_mm": float(1e3 * np.linalg.norm(np.array(d.believed_m) - p)),
+                     "std_mm": d.position_std_mm})
+    lasers = []
+    for h in laser_hits(run_dir):
+        d = by_id.get(h["defect"])
+        if d is None or h["point_m"] is None:
+            lasers.append({**h, "error_mm": None, "aim_error_mm": None})
+            continue
+        hit = np.array(h["point_m"])
+        true = matched.get(d.id, (None, None))[1]
+        lasers.append({**h, "kind": d.kind, "error_mm": None if true is None else float(1e3 * np.linalg.norm(hit - true)),
+                       "aim_error_mm": float(1e3 * np.linalg.norm(hit - np.array(d.position_m)))})
+    return {"defects": len(defects.defects), "matched": len(rows), "positions": rows, "laser": lasers}
+
+
+def main() -> None:
+    print(json.dumps(evaluate(Path(sys.argv[1])), indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()

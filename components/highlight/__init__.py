@@ -1,0 +1,1 @@
+"""The laser highlight stage: the cross-line on each registered defect (paper Fig. 2c)."""
