@@ -4,8 +4,10 @@
 #   (next-best views by mean entropy), 3. segment it and scan the chosen faces square at 0.5 m.
 # Then the detectors: flatness and the corner angle on the dense cloud; a close scan at 0.38 m and
 # the surface anomalies on it (discoloration, cracks, volumetric defects; Dempster-Shafer fusion);
-# screws (Hough + CNN on every D415 frame of both scans) and their laser check. Coverage is measured
-# afterwards from the recorded depth at the true poses:
+# screws (Hough + CNN on every D415 frame of both scans) and their laser check. Last the registrar
+# (frames onto the local model by ICP, the local model onto the stage-1 site model by CICP, the
+# world-locked defect map) and the laser highlight of every defect. `qam run` writes report.json /
+# report.html; `qam evaluate recordings/latest` compares everything with the truth. Coverage alone:
 #   python -m components.evaluate.coverage recordings/latest
 #   python -m components.evaluate.anomalies recordings/latest
 name: inspect
@@ -27,10 +29,10 @@ nodes:
     component: components.sim.node:Sim
     config: {d415_scale: 0.5, joint_state_hz: 25, initial_joints: [0.5, 0.0, -0.2, 0.3, 1.5708, 1.2, 0.0]}
     inputs: {trajectory: arm/trajectory, capture: [explorer/capture, nbv/capture, scanner/capture, screw_check/capture,
-                                                   close_scanner/capture]}
+                                                   close_scanner/capture, highlight/capture]}
   - name: arm
     component: components.arm.controller:ArmController
-    inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal, close_scanner/goal],
+    inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal, close_scanner/goal, highlight/goal],
              joint_states: sim/joint_states,
              map_info: mapper/info, map_updates: mapper/updates}
   - name: mapper
@@ -39,9 +41,10 @@ nodes:
     inputs: {capture: sim/captures}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [explore, nbv, segment, scan, geometry, close_scan, anomalies, screws]}
+    config: {stages: [explore, nbv, segment, scan, geometry, close_scan, anomalies, screws, register, highlight]}
     inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status,
-                      screw_check/status, close_scanner/status, anomalies/status]}
+                      screw_check/status, close_scanner/status, anomalies/status, registrar/status,
+                      highlight/status]}
   - name: explorer
     component: components.exploration.node:Explorer
     config: {max_views: 280, patience_views: 60, min_gain: 0.0005, speed_scale: 1.0, travel_posture: [0.0, -0.2, 0.3, 1.5708, 1.2, 0.0]}
@@ -83,3 +86,12 @@ nodes:
   - name: anomalies
     component: components.anomalies.node:AnomalyDetector
     inputs: {capture: sim/captures, stage: sequencer/stage, patches: segmenter/patches}
+  - name: registrar
+    component: components.registration.node:Registrar
+    inputs: {capture: sim/captures, stage: sequencer/stage, screws: screws/screws, checked_screws: screw_check/screws,
+             screw_frames: screws/frame, anomalies: anomalies/anomalies, geometry: geometry/report,
+             flatness: geometry/flatness}
+  - name: highlight
+    component: components.highlight.node:Highlighter
+    config: {speed_scale: 1.0}
+    inputs: {stage: sequencer/stage, defects: registrar/defects, result: arm/result, captures: sim/captures}

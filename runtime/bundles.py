@@ -61,3 +61,26 @@ class BundleJoiner:
             for key in [k for k in box if k[0] == inc and k[1] < seq]:  # older parts nobody will claim
                 del box[key]
         self.handler(self.model.assemble(manifest, parts))
+
+
+def recorded_captures(recording, sensors: frozenset[str] | None = None, publisher: str = "sim"):
+    """The capture bundles of a recording (``runtime.recording.Recording``), joined as a node would
+    get them: for reports and evaluators that read a run afterwards."""
+    from schemas.capture import Capture
+    from schemas.message import message_type
+
+    ready: list = []
+    joiner = BundleJoiner(Capture, ready.append, sensors)
+    manifest_topic = f"{publisher}/captures"
+    wanted = {manifest_topic} | {t for t in recording.topics if t.startswith(publisher + "/")
+                                 and not t.startswith(publisher + "/_truth")
+                                 and recording.schema_of(t) in ("foxglove.RawImage", "foxglove.CameraCalibration",
+                                                                "qam.LaserRanges")}
+    for m in recording.messages(topics=sorted(wanted)):
+        msg = message_type(m.schema_name).codec().decode(m.data)
+        if m.topic == manifest_topic:
+            joiner.add_manifest(msg)
+        else:
+            joiner.add_part(m.topic, msg)
+        while ready:
+            yield ready.pop(0)

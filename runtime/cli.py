@@ -65,7 +65,11 @@ def run(mission: Optional[Path] = typer.Argument(None, help="mission file (defau
     m = m.model_copy(update={"bus": m.bus.model_copy(update={"listen": sup.listen or m.bus.listen})})
     sup.mission = m
     save_mission(run_dir, m, source)
-    raise typer.Exit(sup.run())
+    rc = sup.run()
+    from runtime.reporting import report_if_inspected
+
+    report_if_inspected(run_dir, _console())
+    raise typer.Exit(rc)
 
 
 @app.command()
@@ -164,6 +168,25 @@ def view(recording: Path = typer.Argument(..., help="recording (.mcap or run fol
     from runtime.viewer import view_recording
 
     view_recording(recording, save, _console())
+
+
+@app.command()
+def report(run_dir: Path = typer.Argument(..., help="run folder")) -> None:
+    """Write report.json (the schema of ground_truth.json, masks beside it) and report.html."""
+    from runtime.reporting import write_report
+
+    json_path, html_path = write_report(run_dir)
+    _console().info(f"wrote {json_path} and {html_path}")
+
+
+@app.command()
+def evaluate(run_dir: Path = typer.Argument(..., help="run folder (with scene/ground_truth.json)"),
+             ground_truth: Optional[Path] = typer.Argument(None, help="or: REPORT.json GROUND_TRUTH.json")) -> None:
+    """The accuracy table against the truth (per quantity: truth, measured, error, target, pass);
+    writes evaluation.json; exits 1 when a target is missed."""
+    from runtime.reporting import evaluate_run
+
+    raise typer.Exit(evaluate_run(run_dir, ground_truth, _console()))
 
 
 @train_app.command("screws")

@@ -59,8 +59,9 @@ class ScrewReport(_Strict):
     id: str
     surface: str
     position_m: Vec3 = Field(description="centre of the screw head (on the board surface for ok screws)")
-    state: Literal["ok", "loose", "recessed"]
-    protrusion_mm: float = Field(description="head height above (+) or below (-) the surrounding board")
+    state: Literal["ok", "loose", "recessed", "unknown"] = Field(description="unknown: found, never laser-checked "
+                                                                   "(measured reports only)")
+    protrusion_mm: float | None = Field(description="head height above (+) or below (-) the surrounding board")
 
 
 class Coverage(_Strict):

@@ -7,6 +7,8 @@ need_apt=()
 # open3d imports libusb-1.0 (ImportError: libusb-1.0.so.0 without it)
 dpkg -s libusb-1.0-0 >/dev/null 2>&1 || need_apt+=(libusb-1.0-0)
 command -v node >/dev/null 2>&1 || need_apt+=(nodejs npm)
+# the tests open report.html in a real browser (playwright-core drives Debian's chromium)
+command -v chromium >/dev/null 2>&1 || need_apt+=(chromium)
 if [ ${#need_apt[@]} -gt 0 ]; then
   echo "bootstrap: installing Debian packages: ${need_apt[*]}"
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"

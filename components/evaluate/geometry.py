@@ -52,7 +52,7 @@ def compare(measured: GeometryReport, truth: InspectionReport) -> dict:
     if measured.corner_angle_deg is not None and truth.corner_angle_deg is not None:
         out.update(corner_measured_deg=measured.corner_angle_deg, corner_truth_deg=truth.corner_angle_deg,
                    corner_error_deg=measured.corner_angle_deg - truth.corner_angle_deg,
-                   corner_surfaces=[matched.get(s) for s in measured.corner_surfaces])
+                   corner_surfaces=[matched.get(s) for s in getattr(measured, "corner_surfaces", None) or ()])
     return out
 
 

@@ -8,7 +8,8 @@ poses); here each becomes one ``Defect`` whose position is re-derived through th
   laser-checked screw takes its height off the wall from the point the finder's beam met its
   head (exact to half a millimetre; stereo reads a millimetre or two short), its place along the
   wall from the sightings;
-- an anomaly (crack, discoloration) or a volumetric defect from its centroid, by the correction
+- an anomaly (crack, discoloration) or a volumetric defect from its centroid (moved off its
+  surface's fitted plane onto the local model, where the wall really is), by the correction
   blended from the frames nearest it (``LocalModel.correction_at``);
 - a not-flat region: the flatness map's cells beyond the threshold, joined into regions (cells
   touching, scipy's connected components), each at least ``min_region_mm2``; its position is the
@@ -82,13 +83,19 @@ class DefectMapper:
         normals = {g.surface: g.normal for g in dets.grids}
         out = []
         for a in dets.accepted:
+            on_wall = np.array(a.centroid_m)
+            if a.surface in normals:  # the detector's centroid is on its surface's plane; the wall bulges
+                on_wall = self.model.onto_surface(on_wall, np.array(normals[a.surface]))
             out.append(Defect(id=a.id, kind=a.kind, source=f"{topic}:{a.id}", surface=a.surface,
-                              position_m=_vec(self._place(np.array(a.centroid_m))), believed_m=_vec(a.centroid_m),
+                              position_m=_vec(self._place(on_wall)), believed_m=_vec(a.centroid_m),
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(a.surface),
                               frames=a.frames, area_mm2=a.area_mm2))
         for v in dets.volumetric:
+            on_wall = np.array(v.centroid_m)
+            if v.surface in normals:
+                on_wall = self.model.onto_surface(on_wall, np.array(normals[v.surface]))
             out.append(Defect(id=v.id, kind="volumetric", source=f"{topic}:{v.id}", surface=v.surface,
-                              position_m=_vec(self._place(np.array(v.centroid_m))), believed_m=_vec(v.centroid_m),
+                              position_m=_vec(self._place(on_wall)), believed_m=_vec(v.centroid_m),
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(v.surface),
                               area_mm2=v.area_mm2, size_mm=v.height_mm))
         return out

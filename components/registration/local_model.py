@@ -101,6 +101,24 @@ class LocalModel:
             return None
         return np.linalg.eigh(np.cov((near - near.mean(0)).T))[1][:, 0]
 
+    def onto_surface(self, p: np.ndarray, normal: np.ndarray, radius_m: float = 0.015, reach_m: float = 0.06) -> np.ndarray:
+        """``p`` moved along ``normal`` onto the model's surface (the median offset of the model points
+        within ``radius_m`` of that line, up to ``reach_m`` off): a point a detector put on a fitted
+        plane, back on the wall as it bulges."""
+        p, n = np.asarray(p, float), np.asarray(normal, float) / np.linalg.norm(normal)
+        if self._tree is None:
+            pts = self.points
+            self._tree = cKDTree(pts) if len(pts) else None
+        if self._tree is None:
+            return p
+        near = self.points[self._tree.query_ball_point(p, np.hypot(radius_m, reach_m))]
+        if not len(near):
+            return p
+        along = (near - p) @ n
+        side = np.linalg.norm((near - p) - along[:, None] * n, axis=1)
+        keep = (side <= radius_m) & (np.abs(along) <= reach_m)
+        return p + float(np.median(along[keep])) * n if keep.sum() >= 5 else p
+
     def correction(self, capture_id: str) -> np.ndarray | None:
         for fc, T in zip(self.frames, self._T):
             if fc.capture_id == capture_id:

@@ -1,0 +1,221 @@
+"""The accuracy table of a run, or of a report against a ground truth: ``qam evaluate``.
+
+Per quantity: truth, measured, error, target, pass. From two reports alone (``REPORT.json
+GROUND_TRUTH.json``): flatness, max displacement and corner angle per surface, every anomaly's
+area and position, every screw's finding, state and position. From a run folder, also what only
+the recording can say: anomaly mask IoU (on the detector's own grids), the registered defects'
+world positions, the laser hits, which screws the D415 could have seen at all (only those are
+expected: a run that inspects one wall is not faulted for the other's screws), and the
+stages' coverage computed from the recorded depth frames at their true poses. Targets are the
+issues' (``Targets``); the table is written as ``evaluation.json``.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+from scipy.optimize import linear_sum_assignment
+
+from schemas.inspection import InspectionReport
+
+
+class Targets(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    not_flat_pp: float = 0.5
+    max_displacement_mm: float = 1.0
+    corner_deg: float = 0.05
+    anomaly_area: float = 0.10
+    anomaly_iou: float = 0.7
+    position_mm: float = 5.0
+    laser_mm: float = 5.0
+    exploration: float = 0.95
+    target_area: float = 0.99
+    screw_match_m: float = 0.01
+    anomaly_match_m: float = 0.05
+
+
+@dataclass
+class Row:
+    section: str
+    quantity: str
+    truth: str
+    measured: str
+    error: str
+    target: str
+    passed: bool | None  # None: informative only
+
+    def __post_init__(self):
+        self.passed = None if self.passed is None else bool(self.passed)
+
+
+def _f(v, unit: str = "", digits: int = 2) -> str:
+    return "–" if v is None else f"{v:.{digits}f}{unit}"
+
+
+def geometry_rows(report: InspectionReport, truth: InspectionReport, t: Targets) -> list[Row]:
+    from components.evaluate.geometry import compare
+
+    if not report.surfaces or all(s.max_deviation_mm == 0 and s.not_flat_fraction == 0 for s in report.surfaces):
+        return []
+    g = compare(report, truth)
+    rows = []
+    for sid, r in g["surfaces"].items():
+        if r.get("truth") is None:
+            continue
+        name = f"{sid} ({r['truth']})"
+        e = r["not_flat_error_pp"]
+        rows.append(Row("geometry", f"{name}: not flat", f"{100 * r['not_flat_truth']:.2f} %",
+                        f"{100 * r['not_flat_measured']:.2f} %", f"{e:+.2f} pp", f"±{t.not_flat_pp} pp", abs(e) <= t.not_flat_pp))
+        e = r["max_dev_error_mm"]
+        rows.append(Row("geometry", f"{name}: max displacement", _f(r["max_dev_truth_mm"], " mm"),
+                        _f(r["max_dev_measured_mm"], " mm"), f"{e:+.2f} mm", f"±{t.max_displacement_mm} mm",
+                        abs(e) <= t.max_displacement_mm))
+    if "corner_error_deg" in g:
+        e = g["corner_error_deg"]
+        rows.append(Row("geometry", "corner angle", _f(g["corner_truth_deg"], "°", 3), _f(g["corner_measured_deg"], "°", 3),
+                        f"{e:+.3f}°", f"±{t.corner_deg}°", abs(e) <= t.corner_deg))
+    return rows
+
+
+def screw_rows(report: InspectionReport, truth: InspectionReport, t: Targets, expected: set[str] | None = None) -> list[Row]:
+    if not report.screws and expected is not None and not expected:
+        return []
+    true = [s for s in truth.screws if expected is None or s.id in expected]
+    T = np.array([s.position_m for s in true]).reshape(-1, 3)
+    F = np.array([s.position_m for s in report.screws]).reshape(-1, 3)
+    every = np.array([s.position_m for s in truth.screws]).reshape(-1, 3)
+    d = np.linalg.norm(T[:, None] - F[None], axis=2) if len(T) and len(F) else np.zeros((len(T), len(F)))
+    rows_, cols = linear_sum_assignment(np.where(d < t.screw_match_m, d, 1e3)) if d.size else ([], [])
+    pairs = [(r, c) for r, c in zip(rows_, cols) if d[r, c] < t.screw_match_m]
+    near_any = (np.linalg.norm(every[:, None] - F[None], axis=2).min(axis=0) < t.screw_match_m) if len(every) and len(F) \
+        else np.zeros(len(F), bool)
+    false = int((~near_any).sum())
+    out = [Row("screws", "found", str(len(true)), str(len(pairs)), str(len(pairs) - len(true)), "all", len(pairs) == len(true)),
+           Row("screws", "false", "0", str(false), str(false), "0", false == 0)]
+    checked = [(true[r], report.screws[c]) for r, c in pairs if report.screws[c].state != "unknown"]
+    wrong = [f"{a.id}: {b.state} (truth {a.state})" for a, b in checked if a.state != b.state]
+    out.append(Row("screws", "states right (laser-checked)", str(len(checked)), str(len(checked) - len(wrong)),
+                   "; ".join(wrong) or "0", "all checked", not wrong))
+    loose_true = {true[r].id for r, _ in pairs if true[r].state == "loose"} | {s.id for s in true if s.state == "loose"}
+    loose_flag = {true[r].id for r, c in pairs if report.screws[c].state == "loose"}
+    out.append(Row("screws", "loose flagged", ", ".join(sorted(loose_true)) or "none", ", ".join(sorted(loose_flag)) or "none",
+                   "exact" if loose_true == loose_flag else "differs", "exactly", loose_true == loose_flag))
+    if pairs:
+        err = [1e3 * d[r, c] for r, c in pairs]
+        out.append(Row("screws", "position error (max / median)", "0", f"{max(err):.2f} / {np.median(err):.2f} mm",
+                       f"{max(err):.2f} mm", f"≤ {t.position_mm} mm", max(err) <= t.position_mm))
+    return out
+
+
+def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets, ious: dict[str, float] | None = None,
+                 seen: set[str] | None = None) -> list[Row]:
+    if not report.anomalies and seen is not None and not seen:
+        return []
+    true = [a for a in truth.anomalies if seen is None or a.id in seen]
+    used, out = set(), []
+    for a in true:
+        cands = [(np.linalg.norm(np.subtract(m.centroid_m, a.centroid_m)), m) for m in report.anomalies
+                 if m.kind == a.kind and m.id not in used]
+        cands = [c for c in cands if c[0] < t.anomaly_match_m]
+        if not cands:
+            out.append(Row("anomalies", f"{a.id} ({a.kind})", f"{a.area_mm2:,.0f} mm²", "missed", "–", "found", False))
+            continue
+        dist, m = min(cands, key=lambda c: c[0])
+        used.add(m.id)
+        e = m.area_mm2 / a.area_mm2 - 1
+        out.append(Row("anomalies", f"{a.id} ({a.kind}): area", f"{a.area_mm2:,.0f} mm²", f"{m.area_mm2:,.0f} mm²",
+                       f"{100 * e:+.1f} %", f"±{100 * t.anomaly_area:.0f} %", abs(e) <= t.anomaly_area))
+        out.append(Row("anomalies", f"{a.id}: position", "0", f"{1e3 * dist:.1f} mm", f"{1e3 * dist:.1f} mm",
+                       f"≤ {t.position_mm} mm", 1e3 * dist <= t.position_mm))
+        if ious is not None and a.id in ious:
+            out.append(Row("anomalies", f"{a.id}: mask IoU", "1", f"{ious[a.id]:.3f}", f"{ious[a.id] - 1:+.3f}",
+                           f"≥ {t.anomaly_iou}", ious[a.id] >= t.anomaly_iou))
+    false = [m.id for m in report.anomalies if m.id not in used]
+    out.append(Row("anomalies", "false", "0", str(len(false)), ", ".join(false) or "0", "0", not false))
+    return out
+
+
+def compare_reports(report: InspectionReport, truth: InspectionReport, t: Targets = Targets()) -> list[Row]:
+    return geometry_rows(report, truth, t) + anomaly_rows(report, truth, t) + \
+        (screw_rows(report, truth, t) if report.screws or truth.screws else [])
+
+
+def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
+    """Everything for a run folder: the report (built from the recording if absent) and the
+    recording-only quantities."""
+    from components.evaluate import registration as reg
+    from components.evaluate.visibility import visible_screws
+    from components.report.build import write
+
+    run_dir = Path(run_dir)
+    truth = InspectionReport.model_validate_json((run_dir / "scene" / "ground_truth.json").read_text())
+    path = run_dir / "report.json"
+    report = InspectionReport.model_validate_json(path.read_text()) if path.exists() else write(run_dir)[2]
+    rows = geometry_rows(report, truth, t)
+    if report.anomalies or _recorded(run_dir, "qam.AnomalyDetections"):
+        from components.evaluate.anomalies import compare, detections, truth_faces
+
+        dets = next((detections(run_dir, topic) for topic in _topics(run_dir, "qam.AnomalyDetections")), None)
+        if dets is not None:
+            res = compare(dets, truth, truth_faces(run_dir))
+            rows += anomaly_rows(report, truth, t, {r["truth"]: r["iou"] for r in res["anomalies"]},
+                                 {r["truth"] for r in res["anomalies"]})
+    if report.screws or _recorded(run_dir, "qam.ScrewDetections"):
+        rows += screw_rows(report, truth, t, visible_screws(run_dir, truth))
+    if _recorded(run_dir, "qam.DefectMap"):
+        r = reg.evaluate(run_dir, t.anomaly_match_m)
+        for kind in sorted({p["kind"] for p in r["positions"]}):
+            err = [p["error_mm"] for p in r["positions"] if p["kind"] == kind]
+            bel = [p["believed_error_mm"] for p in r["positions"] if p["kind"] == kind]
+            rows.append(Row("registration", f"{kind} world position (max / median)", "0",
+                            f"{max(err):.2f} / {np.median(err):.2f} mm (believed {max(bel):.2f} / {np.median(bel):.2f})",
+                            f"{max(err):.2f} mm", f"≤ {t.position_mm} mm", max(err) <= t.position_mm))
+        errors = [h["error_mm"] for h in r["laser"] if h["error_mm"] is not None]
+        if r["laser"]:
+            rows.append(Row("registration", "laser hit on the true defect (max / median)", "0",
+                            f"{max(errors):.2f} / {np.median(errors):.2f} mm" if errors else "no hits",
+                            f"{max(errors):.2f} mm" if errors else "–", f"≤ {t.laser_mm} mm",
+                            bool(errors) and len(errors) == len(r["laser"]) and max(errors) <= t.laser_mm))
+    rows += coverage_rows(run_dir, truth, t)
+    return rows
+
+
+def coverage_rows(run_dir: Path, truth: InspectionReport, t: Targets) -> list[Row]:
+    from components.evaluate.coverage import coverage
+    from components.evaluate.visibility import capture_ids
+
+    out = []
+    explore = {c for c in capture_ids(run_dir, "kinect") if c.startswith("explore")}
+    if explore:
+        c = coverage(run_dir, "kinect", captures=explore)
+        out.append(Row("coverage", "exploration (stage 1, Kinect)", "1", f"{c.fraction:.2%}", f"{c.fraction - 1:+.2%}",
+                       f"≥ {t.exploration:.0%}", c.fraction >= t.exploration))
+    scan = {c for c in capture_ids(run_dir, "d415") if c.startswith("scan")}
+    faces = [s.id for s in truth.surfaces]
+    if scan and faces:
+        c = coverage(run_dir, "d415", objects=faces, captures=scan, match_m=0.02)
+        out.append(Row("coverage", f"target area (stage 3, D415: {', '.join(faces)})", "1", f"{c.fraction:.2%}",
+                       f"{c.fraction - 1:+.2%}", f"≥ {t.target_area:.0%}", c.fraction >= t.target_area))
+    return out
+
+
+def _topics(run_dir: Path, schema: str) -> list[str]:
+    from runtime.recording import Recording
+
+    with Recording(run_dir) as rec:
+        return [topic for topic in rec.topics if rec.schema_of(topic) == schema]
+
+
+def _recorded(run_dir: Path, schema: str) -> bool:
+    return bool(_topics(run_dir, schema))
+
+
+def as_json(rows: list[Row]) -> dict:
+    failed = [r for r in rows if r.passed is False]
+    table = [{**asdict(r), "passed": None if r.passed is None else bool(r.passed)} for r in rows]
+    return {"rows": table, "passed": not failed, "failed": [f"{r.section}: {r.quantity}" for r in failed]}
+
+
+

@@ -1,0 +1,1 @@
+"""The inspection report of a run: report.json (the schema of ground_truth.json), report.html."""
