@@ -34,6 +34,7 @@ bench: bootstrap
 	$(PY) bench/sim.py --baseline 0ec05ce
 	$(PY) bench/mapping.py --run-mission
 	$(PY) bench/detection.py
+	$(PY) bench/registration.py
 	$(PY) bench/summary.py
 
 clean-recordings:

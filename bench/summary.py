@@ -147,10 +147,25 @@ def detection(d: dict) -> list[str]:
     return out
 
 
+def registration(d: dict) -> list[str]:
+    out = [f"**Registration** (`bench/registration.py`: a dense D415 model of the mockup's corner vs a sparse "
+           f"Kinect site model, moved {d['perturbation']} and registered back, {d['trials']} draws, medians; "
+           "translation error at the model's centre, against the truth):", "",
+           "| site model | ratio | method | rotation ° | translation mm | s per registration | translation vs ICP | time vs ICP |",
+           "|---|---|---|---|---|---|---|---|"]
+    for case, ratios in d["cases"].items():
+        for ratio, row in ratios.items():
+            for m, r in row["methods"].items():
+                out.append(f"| {case.replace('_', ' ')} | {ratio} | {m} | {r['rotation_deg_median']:.3f} | "
+                           f"{r['translation_mm_median']:.1f} | {r['seconds_median']:.2f} | {r['translation_vs_icp']:.2f} | "
+                           f"{r['time_vs_icp']:.3f} |")
+    return out
+
+
 def main() -> None:
     parts = []
     for name, fn in (("bus", bus), ("codecs", codecs), ("recorder", recorder), ("sim", sim), ("mapping", mapping),
-                     ("detection", detection)):
+                     ("detection", detection), ("registration", registration)):
         d = _load(name)
         if d is not None:
             parts.append("\n".join(fn(d)))

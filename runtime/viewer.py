@@ -120,6 +120,12 @@ class RerunLogger:
                 labels=[f"{r.area_mm2:,.0f} mm²" for r in msg.regions]))
         elif name == "qam.AnomalyDetections":
             self._anomalies(topic, msg)
+        elif name == "qam.DefectMap":
+            self._defects(msg)
+        elif name == "qam.RegistrationReport" and msg.site is not None:
+            self.rr.log("/logs/registration", rr.TextLog(
+                f"{len(msg.frames)} frames registered; site CICP {msg.site.measured_translation_mm:.1f} mm / "
+                f"{msg.site.measured_rotation_deg:.2f} deg, applied {msg.site.applied_translation_mm:.2f} mm ({msg.lock} lock)"))
         elif name == "qam.StageStatus":
             self.rr.log("/logs/stages", rr.TextLog(f"{msg.stage} {msg.state}: {msg.views} views"
                                                    + (f" ({msg.detail})" if msg.detail else ""),
@@ -159,6 +165,16 @@ class RerunLogger:
                 self.rr.log(f"/plots/{topic}/{j}", rr.Scalars(float(p)))
         elif name != "qam.Clock":
             self._numbers(topic, json.loads(data))
+
+    def _defects(self, msg) -> None:
+        """The world-locked defect map: one entity per defect, under its kind, sized by its uncertainty."""
+        colours = {"screw": [40, 200, 60], "crack": [230, 40, 200], "discoloration": [255, 190, 0],
+                   "not_flat": [60, 120, 255], "volumetric": [255, 80, 40]}
+        for d in msg.defects:
+            colour = [230, 40, 40] if d.state in ("loose", "recessed") else colours[d.kind]
+            label = d.id + (f" {d.state}" if d.state else "") + (f" {d.area_mm2:,.0f} mm²" if d.area_mm2 else "")
+            self.rr.log(f"/world/defects/{d.kind}/{d.id}", rr.Points3D(
+                [d.position_m], radii=max(0.004, 3e-3 * d.position_std_mm), colors=[colour], labels=[label]))
 
     def _cloud(self, topic: str, msg) -> None:
         xyz = msg.xyz()

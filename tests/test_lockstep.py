@@ -1,6 +1,8 @@
 """Determinism you can rely on: in lockstep, two runs of a mission with the same seed record the
 same messages on every topic, byte for byte and in order; and ``qam replay --verify`` with no
 node list verifies every node of a run (the simulator and the planners included)."""
+import re
+
 import pytest
 
 from conftest import REPO, qam, run_mission
@@ -26,10 +28,11 @@ def assert_identical(a: dict, b: dict) -> None:
 
 
 def _twin(tmp_path_factory, mission: str, timeout: float):
+    # unpaced: lockstep makes the run the same at any pace (default.yaml is paced at 2x for `make run`)
+    text = re.sub(r"real_time_factor: [0-9.]+", "real_time_factor: null", (REPO / "missions" / mission).read_text())
     runs = []
     for i in range(2):
-        proc, out = run_mission(tmp_path_factory.mktemp(f"twin{i}"), (REPO / "missions" / mission).read_text(),
-                                timeout=timeout)
+        proc, out = run_mission(tmp_path_factory.mktemp(f"twin{i}"), text, timeout=timeout)
         assert proc.returncode == 0, proc.stderr[-3000:]
         runs.append(out)
     return runs

@@ -105,3 +105,35 @@ def test_the_world_lock_weighs_the_site_against_the_calibration():
     mobile = fuse(measured, centre, 100.0, 5.0, site_mm=20.0, radius_m=0.8)
     assert abs(pose_error(mobile, np.eye(4), centre)[1] - 0.02 * 100 ** 2 / (100 ** 2 + 20 ** 2)) < 1e-4
     assert np.allclose(fuse(measured, centre, track_mm, track_deg, 20.0, 0.8, lock="site"), measured)
+
+
+def test_the_defect_map_has_one_entry_per_physical_defect():
+    """Not-flat regions from a flatness map (two bulges beyond 10 mm: two regions with their areas and
+    peaks; the same wall flat: none), and a volumetric defect at a screw folded into the screw."""
+    from components.registration.defects import DefectMapper
+    from schemas.inspection import GeometryReport, SurfaceReport
+    from schemas.map import voxel_cloud
+    from schemas.registration import Defect
+
+    s, t = np.meshgrid(np.arange(0, 1.0, 0.005) + 0.0025, np.arange(0, 1.0, 0.005) + 0.0025)
+    cells = np.column_stack([s.ravel(), np.full(s.size, 1.6), t.ravel()])  # a wall at y = 1.6, normal -y
+    bump = lambda cs, ct, r: 18 * np.exp(-((s - cs) ** 2 + (t - ct) ** 2) / (2 * r ** 2))  # noqa: E731
+    dev = (bump(0.3, 0.3, 0.06) + bump(0.7, 0.7, 0.05)).ravel()
+    surface = SurfaceReport(id="patch_0", normal=(0, -1.0, 0), centroid_m=(0.5, 1.6, 0.5), area_mm2=1e6,
+                            not_flat_fraction=0.1, max_deviation_mm=18.0)
+    report = GeometryReport(surfaces=[surface])
+    mapper = DefectMapper(LocalModel(), np.eye(4), 1.0)
+    regions = mapper.not_flat(report, voxel_cloud(cells, dev, field="deviation_mm"), "geometry")
+    assert len(regions) == 2 and all(r.kind == "not_flat" and 17 < r.size_mm <= 18 for r in regions)
+    for r, (cs, ct, rad) in zip(sorted(regions, key=lambda r: r.position_m[0]), ((0.3, 0.3, 0.06), (0.7, 0.7, 0.05))):
+        expected = np.pi * 2 * rad ** 2 * np.log(18 / 10) * 1e6  # the disc where the Gaussian exceeds 10 mm
+        assert abs(r.area_mm2 / expected - 1) < 0.1 and abs(r.position_m[0] - cs) < 0.005
+        assert abs(r.position_m[1] - (1.6 - 0.0125)) < 0.003  # on the bulge, not on the plane
+    assert mapper.not_flat(report, voxel_cloud(cells, 0.2 * dev / 18 * 9, field="deviation_mm"), "geometry") == []
+    screw = Defect(id="s0", kind="screw", source="x", position_m=(0.5, 1.597, 0.5), believed_m=(0.5, 1.597, 0.5),
+                   position_std_mm=1.0)
+    relief = Defect(id="v0", kind="volumetric", source="y", position_m=(0.502, 1.597, 0.5),
+                    believed_m=(0.502, 1.597, 0.5), position_std_mm=1.0, size_mm=3.1)
+    elsewhere = relief.model_copy(update={"id": "v1", "position_m": (0.8, 1.6, 0.2)})
+    merged = mapper.one_per_defect([screw, relief, elsewhere])
+    assert [d.id for d in merged] == ["s0", "v1"] and merged[0].size_mm == 3.1

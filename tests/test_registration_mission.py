@@ -95,3 +95,4 @@ def test_the_run_writes_a_report_that_renders_and_meets_its_targets(screws_run, 
     result = json.loads((screws_run / "evaluation.json").read_text())
     names = {r["quantity"] for r in result["rows"]}
     assert result["passed"] and {"found", "loose flagged", "laser hit on the true defect (max / median)"} <= names
+

@@ -60,7 +60,7 @@ def test_replay_verify_reproduces_the_detector_and_the_check(screws_run, tmp_pat
         assert f"\u2713 {node}: " in text, text[-3000:]
 
 
-def test_the_rerun_view_shows_the_screws(screws_run, tmp_path):
+def test_the_rerun_view_shows_the_screws_and_the_defect_map(screws_run, tmp_path):
     rrd = tmp_path / "run.rrd"
     proc = qam("view", str(screws_run), "--save", str(rrd), timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -69,6 +69,7 @@ def test_the_rerun_view_shows_the_screws(screws_run, tmp_path):
     assert printed.returncode == 0, printed.stderr[-2000:]
     paths = set(re.findall(r"(/(?:world|images)/[\w/.-]+)", printed.stdout))
     assert "/world/screw_check/screws" in paths and "/images/sim/d415_color/screws" in paths, sorted(paths)[:60]
+    assert any(p.startswith("/world/defects/screw/screw_det_") for p in paths), sorted(paths)[:60]  # the registrar's
 
 
 def test_the_detector_is_wired_to_the_d415_and_finder_data_alone():

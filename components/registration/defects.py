@@ -15,6 +15,7 @@ poses); here each becomes one ``Defect`` whose position is re-derived through th
   touching, scipy's connected components), each at least ``min_region_mm2``; its position is the
   region's centroid on the surface.
 
+A volumetric defect at a screw is folded into the screw's entry (one physical defect, one entry).
 Then the world lock (``world_lock``). The uncertainty is the detection's own spread and the lock's
 (the calibration the registration could not remove) added in quadrature.
 """
@@ -131,3 +132,22 @@ class DefectMapper:
                               position_std_mm=self._std(cell_m * 1e3 / np.sqrt(12)), normal=_vec(n),
                               area_mm2=area, size_mm=peak))
         return out
+
+    def one_per_defect(self, defects: list[Defect]) -> list[Defect]:
+        """A volumetric defect where a screw is is that screw's head (a loose one stands out of the
+        board): one physical defect, one entry, the screw's, keeping the relief's height."""
+        screws = [d for d in defects if d.kind == "screw"]
+        if not screws:
+            return defects
+        tree = cKDTree(np.array([d.position_m for d in screws]))
+        out = []
+        for d in defects:
+            if d.kind == "volumetric":
+                dist, k = tree.query(np.array(d.position_m))
+                if dist < self.config.match_m:
+                    if screws[k].size_mm is None:
+                        screws[k].size_mm = d.size_mm
+                    continue
+            out.append(d)
+        return out
+

@@ -184,7 +184,7 @@ class Registrar(Node):
             out += mapper.anomalies(self.anomalies, "anomalies")
         if self.geometry is not None and self.flatness is not None:
             out += mapper.not_flat(self.geometry, self.flatness, "geometry")
-        return out
+        return mapper.one_per_defect(out)
 
     def _status(self, state: str, detail: str) -> None:
         self.log(f"registration {state}: {detail}")
