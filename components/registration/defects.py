@@ -47,8 +47,20 @@ def _vec(p) -> tuple[float, float, float]:
 
 
 class DefectMapper:
-    def __init__(self, model: LocalModel, lock: np.ndarray, lock_sigma_mm: float, config: DefectConfig = DefectConfig()):
+    def __init__(self, model: LocalModel, lock: np.ndarray, lock_sigma_mm: float, config: DefectConfig = DefectConfig(),
+                 planes: list[tuple[np.ndarray, np.ndarray]] = ()):
+        """``planes``: (normal, a point) of the inspected surfaces the detectors measured."""
         self.model, self.lock, self.lock_sigma_mm, self.config = model, lock, lock_sigma_mm, config
+        self.planes = [(np.asarray(n, float), np.asarray(c, float)) for n, c in planes]
+
+    def normal_at(self, p: np.ndarray) -> np.ndarray | None:
+        """The normal of the measured surface ``p`` is on (nearest plane within 3 cm), else of the
+        local model right around it (1.5 cm: a screw 2 cm from an inside corner must not take in
+        the other wall)."""
+        best = min(self.planes, key=lambda pl: abs(float((p - pl[1]) @ pl[0])), default=None)
+        if best is not None and abs(float((p - best[1]) @ best[0])) < 0.03:
+            return best[0]
+        return self.model.normal_at(p, 0.015)
 
     def _place(self, p: np.ndarray, T: np.ndarray | None = None) -> np.ndarray:
         T = self.model.correction_at(p) if T is None else T
@@ -70,7 +82,7 @@ class DefectMapper:
             pos = np.mean(placed, axis=0) if placed else self._place(believed)
             spread = float(np.linalg.norm(np.std(placed, axis=0)) * 1e3 / np.sqrt(len(placed))) if len(placed) > 1 \
                 else s.position_std_mm
-            n = self.model.normal_at(believed)
+            n = self.normal_at(believed)
             if s.laser_head_m is not None and n is not None:  # along the wall, the camera's sightings; off it,
                 head = transform_points(self.lock, np.array(s.laser_head_m)[None])[0]  # the finder's reading
                 pos = pos + n * float(n @ (head - pos))

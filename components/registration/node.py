@@ -175,7 +175,9 @@ class Registrar(Node):
                                 applied=_matrix(applied)), applied
 
     def _defects(self, lock: np.ndarray, sigma_mm: float) -> list:
-        mapper = DefectMapper(self.model, lock, sigma_mm, self.config.defects)
+        planes = [(s.normal, s.centroid_m) for s in self.geometry.surfaces] if self.geometry is not None else []
+        planes += [(g.normal, g.origin_m) for g in self.anomalies.grids] if self.anomalies is not None else []
+        mapper = DefectMapper(self.model, lock, sigma_mm, self.config.defects, planes)
         out = []
         if self.screws:  # the laser-checked list when there is one (states), else the detector's
             which = "checked_screws" if "checked_screws" in self.screws else "screws"
