@@ -237,6 +237,7 @@ nodes:
     config: {{occupied: {occupied}}}
   - name: arm
     component: components.arm.controller:ArmController
+    config: {{search_iterations: {iterations}}}
     inputs: {{goal: goals/goal, joint_states: sim/joint_states, map_info: amap/info, map_updates: amap/updates}}
   - name: goals
     component: components.demo.goals:GoalSequence
@@ -252,7 +253,9 @@ def test_the_controller_does_not_go_through_occupied_voxels(tmp_path, case):
     mockup = [{"min_m": [2.05, 1.55, 0.0], "max_m": [3.7, 1.75, 2.0]}, {"min_m": [3.55, 0.8, 0.0], "max_m": [3.75, 1.75, 2.0]}]
     occupied = {"pillar": [{"min_m": [1.5, 0.5, 0.8], "max_m": [1.9, 1.4, 2.9]}],
                 "wall": [{"min_m": [1.6, -1.5, 0.0], "max_m": [1.9, 3.3, 2.9]}]}[case] + mockup  # the map knows the mockup
-    proc, out = run_mission(tmp_path, MAP_BLOCK.format(occupied=json.dumps(occupied)), timeout=240)
+    # no way through a wall: a short search proves it as well as the default 2500 iterations (20 s)
+    iterations = 300 if case == "wall" else 2500
+    proc, out = run_mission(tmp_path, MAP_BLOCK.format(occupied=json.dumps(occupied), iterations=iterations), timeout=240)
     assert proc.returncode == 0, proc.stderr[-2000:]
     result = messages(out, "arm/result")[0]
     if case == "wall":

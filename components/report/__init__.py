@@ -1,1 +1,1 @@
-"""The inspection report of a run: report.json (the schema of ground_truth.json), report.html."""
+"""The inspection report of a run: report.json (the schema of the scene's truth file), report.html."""

@@ -1,4 +1,4 @@
-"""report.json: what the robot found, in the schema of ``ground_truth.json``, from a run's recording.
+"""report.json: what the robot found, in the schema of the scene's truth file, from a run's recording.
 
 Read from the recording alone (the last message of each kind, whatever node published it), never
 from the scene: the geometry detector's surfaces, flatness and corner; the anomaly detector's

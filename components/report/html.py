@@ -41,8 +41,14 @@ def _png(fig) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
+class _mm(float):
+    """A world coordinate in metres, shown to the millimetre."""
+
+
 def _table(header: list[str], rows: list[list]) -> str:
     def cell(v):
+        if isinstance(v, _mm):
+            return f'<td class="num">{v:.3f}</td>'
         if isinstance(v, float):
             return f'<td class="num">{v:,.2f}</td>'
         return f"<td>{html.escape(str(v))}</td>"
@@ -193,17 +199,17 @@ def render(run_dir: Path, data: RunData, report: InspectionReport, title: str = 
     if report.screws:
         parts.append("<h2>Screws</h2>")
         parts.append(_table(["id", "state", "protrusion (mm)", "x (m)", "y (m)", "z (m)"],
-                            [[s.id, s.state, "–" if s.protrusion_mm is None else float(s.protrusion_mm), *map(float, s.position_m)]
+                            [[s.id, s.state, "–" if s.protrusion_mm is None else float(s.protrusion_mm), *map(_mm, s.position_m)]
                              for s in report.screws]))
     if report.anomalies:
         parts.append("<h2>Surface anomalies</h2>")
         parts.append(_table(["id", "kind", "surface", "area (mm²)", "x (m)", "y (m)", "z (m)"],
-                            [[a.id, a.kind, a.surface, float(a.area_mm2), *map(float, a.centroid_m)] for a in report.anomalies]))
+                            [[a.id, a.kind, a.surface, float(a.area_mm2), *map(_mm, a.centroid_m)] for a in report.anomalies]))
     if data.defects is not None:
         parts.append(f"<h2>World-locked defect map</h2><p>Locked to the {data.defects.lock}'s frame; "
                      "positions after registration, with their 1-sigma uncertainty.</p>")
         parts.append(_table(["id", "kind", "x (m)", "y (m)", "z (m)", "± (mm)", "state / size"],
-                            [[d.id, d.kind, *map(float, d.position_m), float(d.position_std_mm),
+                            [[d.id, d.kind, *map(_mm, d.position_m), float(d.position_std_mm),
                               d.state or ("" if d.size_mm is None else f"{d.size_mm:+.1f} mm")] for d in data.defects.defects]))
     if data.registration is not None:
         r = data.registration
