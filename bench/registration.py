@@ -51,6 +51,9 @@ def gicp_small(source, target, prepared):
 def kiss(source, target, prepared):
     from kiss_icp.registration import Registration
 
+    from components.sim.clouds import spaced
+
+    source = spaced(source, 0.005)  # KISS-ICP's own preprocessing: the frame voxelised at half its map's voxel
     T = np.eye(4)
     for dist in (0.08, 0.03, 0.01):  # KISS-ICP's own adaptive threshold needs a sequence; a schedule here
         T = Registration(50, 1e-4, 2).align_points_to_map(source, prepared, T, dist, dist / 3)

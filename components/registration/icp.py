@@ -75,15 +75,22 @@ def point_to_plane(source: np.ndarray, target: np.ndarray, target_normals: np.nd
 def gauss_newton(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray,
                  init: np.ndarray | None = None, schedule_m: tuple[float, ...] = (0.08, 0.03, 0.01),
                  kernel_m: float | None = None, iterations: int = 30, method: str = "icp",
-                 tree: cKDTree | None = None) -> Alignment:
+                 tree: cKDTree | None = None, prior: tuple[float, float] | None = None,
+                 noise_m: float = 0.001) -> Alignment:
     """Point-to-plane ICP, the same algorithm as Open3D's (nearest neighbours within the distance,
     Tukey-weighted Gauss-Newton steps on the linearised point-to-plane error, coarse to fine), with
     numpy's sums in a fixed order: deterministic, so a node using it replays exactly. Written here
-    for that reason only; neighbours are scipy's cKDTree (each query independent of the threads)."""
+    for that reason only; neighbours are scipy's cKDTree (each query independent of the threads).
+
+    ``prior`` (rotation rad, translation m, 1 sigma per axis): the source's pose is known that well
+    before matching (a believed pose and its calibration), so the solve is the MAP one: the prior's
+    information, in the units of the point residuals (``noise_m``), is added to the normal equations
+    and pulls the total correction towards none. Small overlaps then cannot tilt a frame far."""
     source, target = np.asarray(source, float), np.asarray(target, float)
     normals = np.asarray(target_normals, float)
     tree = tree if tree is not None else cKDTree(target)
     T = np.eye(4) if init is None else np.asarray(init, float).copy()
+    T0 = T.copy()
     stages, pairs, fitness, rmse = [], np.zeros((0, 2), np.int64), 0.0, 0.0
     for dist in schedule_m:
         k = kernel_m or dist / 2
@@ -99,7 +106,12 @@ def gauss_newton(source: np.ndarray, target: np.ndarray, target_normals: np.ndar
             c = p.mean(axis=0)
             J = np.hstack([np.cross(p - c, n), n])
             H = (J * w[:, None]).T @ J + 1e-9 * np.eye(6)
-            step = -np.linalg.solve(H, (J * w[:, None]).T @ r)
+            g = (J * w[:, None]).T @ r
+            if prior is not None:  # the correction so far, about c, is penalised by the prior
+                P = noise_m ** 2 * np.diag([1 / prior[0] ** 2] * 3 + [1 / prior[1] ** 2] * 3)
+                so_far = twist_about(T @ np.linalg.inv(T0), c)
+                H, g = H + P, g + P @ so_far
+            step = -np.linalg.solve(H, g)
             T = transform_of_twist(step, c) @ T
             pairs, fitness = np.column_stack([ok, j[ok]]), len(ok) / len(source)
             rmse = float(np.sqrt(np.mean(r ** 2)))

@@ -34,6 +34,10 @@ class LocalModelConfig(BaseModel):
     max_correction_deg: float = Field(0.5, gt=0)
     min_share: float = Field(0.02, gt=0, lt=1, description="see icp.constrained")
     blend_frames: int = Field(4, ge=1, description="frames blended for correction_at")
+    prior_deg: float | None = Field(0.06, gt=0, description="a frame's believed pose is this good in rotation "
+                                    "(1 sigma per axis; None: no prior): chained frames cannot drift in tilt")
+    prior_mm: float = Field(1.0, gt=0, description="... and in translation")
+    noise_mm: float = Field(1.0, gt=0, description="the D415 points' noise, the scale the prior is weighed in")
 
 
 class LocalModel:
@@ -62,7 +66,8 @@ class LocalModel:
         target = self._overlapping(frame)
         if len(target) > 100 and len(frame) > 100:
             normals = estimate_normals(target, radius_m=3 * c.icp_m)
-            a = gauss_newton(frame, target, normals, schedule_m=c.schedule_m)
+            prior = None if c.prior_deg is None else (np.radians(c.prior_deg), c.prior_mm / 1000)
+            a = gauss_newton(frame, target, normals, schedule_m=c.schedule_m, prior=prior, noise_m=c.noise_mm / 1000)
             fitness, rmse = a.fitness, a.rmse_m
             if fitness >= c.min_fitness and len(a.pairs) >= c.min_pairs:
                 moved = transform_points(a.transform, frame[a.pairs[:, 0]])
