@@ -46,8 +46,8 @@ def report_if_inspected(run_dir: Path, console: Console) -> None:
         if inspected:
             json_path, html_path = write_report(run_dir)
             console.info(f"report: {html_path} ({json_path.name} beside it)")
-    except (QamError, OSError, ValueError) as err:
-        console.warn(f"no report for {run_dir}: {err}")
+    except Exception as err:  # noqa: BLE001 — the run itself succeeded; say why there is no report
+        console.warn(f"no report for {run_dir}: {type(err).__name__}: {err} (try: qam report {run_dir})")
 
 
 def _load(path: Path, what: str):

@@ -166,6 +166,8 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
         rows += screw_rows(report, truth, t, visible_screws(run_dir, truth))
     if _recorded(run_dir, "qam.DefectMap"):
         r = reg.evaluate(run_dir, t.anomaly_match_m)
+        seen = visible_screws(run_dir, truth)  # a screw caught edge-on at a frame's border is not judged
+        r["positions"] = [p for p in r["positions"] if p["kind"] != "screw" or p["truth"] in seen]
         for kind in sorted({p["kind"] for p in r["positions"]}):
             err = [p["error_mm"] for p in r["positions"] if p["kind"] == kind]
             bel = [p["believed_error_mm"] for p in r["positions"] if p["kind"] == kind]

@@ -33,7 +33,7 @@ from schemas.capture import Capture, SensorFrame
 from schemas.header import Header
 from schemas.inspection import AnomalyDetections, GeometryReport, ScrewDetections, ScrewFrame
 from schemas.map import voxel_cloud
-from schemas.planning import StageCommand, StageStatus
+from schemas.planning import Patch, StageCommand, StageStatus
 from schemas.registration import DefectMap, RegistrationReport, SiteRegistration
 from schemas.sensors import PointCloud
 
@@ -177,6 +177,9 @@ class Registrar(Node):
     def _defects(self, lock: np.ndarray, sigma_mm: float) -> list:
         planes = [(s.normal, s.centroid_m) for s in self.geometry.surfaces] if self.geometry is not None else []
         planes += [(g.normal, g.origin_m) for g in self.anomalies.grids] if self.anomalies is not None else []
+        if not planes and self.mission.site is not None:  # nothing measured: the site's drawing
+            planes = [(p.normal, p.centroid_m) for p in (Patch.of_nominal(i, f) for i, f in
+                                                         enumerate(self.mission.site.nominal_surfaces))]
         mapper = DefectMapper(self.model, lock, sigma_mm, self.config.defects, planes)
         out = []
         if self.screws:  # the laser-checked list when there is one (states), else the detector's
