@@ -1,7 +1,8 @@
 """The screw detector node: every D415 capture through Hough + CNN, merged across views.
 
-Per capture (a ``Capture`` bundle: colour, depth, calibration, believed pose) it publishes the
-frame's sightings (``frame``: pixels and probabilities, for viewers) and the merged detections so
+Per capture (a ``Capture`` bundle: colour, depth, calibration, believed pose, and the laser
+finders' readings, which correct the stereo depth by their median offset: ``sensing.depth``) it
+publishes the frame's sightings (``frame``: pixels and probabilities, for viewers) and the merged detections so
 far (``screws``). It reads nothing but its inputs and the shipped weights; a pure function of the
 captures' order, so ``qam replay --verify`` re-runs it exactly.
 """
