@@ -162,11 +162,11 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
             res = compare(dets, truth, truth_faces(run_dir))
             rows += anomaly_rows(report, truth, t, {r["truth"]: r["iou"] for r in res["anomalies"]},
                                  {r["truth"] for r in res["anomalies"]})
-    if report.screws or _recorded(run_dir, "qam.ScrewDetections"):
-        rows += screw_rows(report, truth, t, visible_screws(run_dir, truth))
+    seen = visible_screws(run_dir, truth) if report.screws or _recorded(run_dir, "qam.ScrewDetections") else set()
+    if seen or report.screws:
+        rows += screw_rows(report, truth, t, seen)
     if _recorded(run_dir, "qam.DefectMap"):
-        r = reg.evaluate(run_dir, t.anomaly_match_m)
-        seen = visible_screws(run_dir, truth)  # a screw caught edge-on at a frame's border is not judged
+        r = reg.evaluate(run_dir, t.anomaly_match_m)  # a screw caught edge-on at a frame's border is not judged
         r["positions"] = [p for p in r["positions"] if p["kind"] != "screw" or p["truth"] in seen]
         for kind in sorted({p["kind"] for p in r["positions"]}):
             err = [p["error_mm"] for p in r["positions"] if p["kind"] == kind]

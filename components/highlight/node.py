@@ -16,13 +16,11 @@ import numpy as np
 from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
-from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at, oblique_eye
+from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at, oblique_eye
 from components.planning.tour import order
 from schemas.planning import View, ViewPlan
 from schemas.registration import Defect, DefectKind, DefectMap
 from schemas.robot import CaptureInfo, MoveResult
-
-UP = np.array([0.0, 0.0, 1.0])
 
 
 class Highlighter(StagePlanner):
@@ -57,16 +55,15 @@ class Highlighter(StagePlanner):
             self.stop_reason = "no defects to highlight"
             return None
         known = self.sensor_pose.get(c.frame, self.sensor_pose.get("d415"))
-        start = known[:3, 3] if known is not None else np.zeros(3)
-        robot_side = start  # the sensors are on the open side of the walls
+        start = known[:3, 3] if known is not None else np.zeros(3)  # the sensors are on the open side
         seq, length, greedy = order(np.array([d.position_m for d in self.defects]), start)
         self.lengths = (length, greedy)
         for k in seq:
             d = self.defects[k]
             p = np.array(d.position_m)
-            n = np.array(d.normal) if d.normal is not None else robot_side - p
+            n = np.array(d.normal) if d.normal is not None else start - p
             n = n / np.linalg.norm(n)
-            if n @ (robot_side - p) < 0:  # the normal towards the robot's side of the wall
+            if n @ (start - p) < 0:  # the normal towards the robot's side of the wall
                 n = -n
             u = np.cross(UP, n) if abs(n @ UP) < 0.9 else np.array([1.0, 0.0, 0.0])
             u /= np.linalg.norm(u)

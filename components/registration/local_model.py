@@ -94,14 +94,18 @@ class LocalModel:
         near = model[np.all((model >= lo) & (model <= hi), axis=1)]
         return thinned(near, self.config.icp_m)
 
+    def _kdtree(self) -> cKDTree | None:
+        """The fused model's KD-tree, built once per model state (adding a frame drops it)."""
+        if self._tree is None and len(self.points):
+            self._tree = cKDTree(self.points)
+        return self._tree
+
     def normal_at(self, p: np.ndarray, radius_m: float = 0.04) -> np.ndarray | None:
         """The model's surface normal around ``p`` (PCA of its points within ``radius_m``)."""
-        if self._tree is None:
-            pts = self.points
-            self._tree = cKDTree(pts) if len(pts) else None
-        if self._tree is None:
+        tree = self._kdtree()
+        if tree is None:
             return None
-        near = self.points[self._tree.query_ball_point(np.asarray(p, float), radius_m)]
+        near = self.points[tree.query_ball_point(np.asarray(p, float), radius_m)]
         if len(near) < 10:
             return None
         return np.linalg.eigh(np.cov((near - near.mean(0)).T))[1][:, 0]
@@ -111,12 +115,10 @@ class LocalModel:
         within ``radius_m`` of that line, up to ``reach_m`` off): a point a detector put on a fitted
         plane, back on the wall as it bulges."""
         p, n = np.asarray(p, float), np.asarray(normal, float) / np.linalg.norm(normal)
-        if self._tree is None:
-            pts = self.points
-            self._tree = cKDTree(pts) if len(pts) else None
-        if self._tree is None:
+        tree = self._kdtree()
+        if tree is None:
             return p
-        near = self.points[self._tree.query_ball_point(p, np.hypot(radius_m, reach_m))]
+        near = self.points[tree.query_ball_point(p, np.hypot(radius_m, reach_m))]
         if not len(near):
             return p
         along = (near - p) @ n

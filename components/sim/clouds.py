@@ -13,6 +13,7 @@ import numpy as np
 import open3d as o3d
 
 from components.mapping.integrate import Camera, world_points
+from components.planning.stage import look_at
 from components.scene.generator import generate
 from components.sim import sensors
 from components.sim.cameras import D415, KINECT, CameraUnit
@@ -26,14 +27,6 @@ LIGHT = Light((2.9, 0.2, 2.4), 0.8, 0.35, 4500.0)
 CORNER_VIEWS = tuple((face, s, t) for face, columns in (("wall_a", (0.95, 1.3)), ("wall_b", (0.2, 0.5)))
                      for s in columns for t in (0.12, 0.6, 1.1, 1.6, 1.92))
 TRACK_EYES = ((1.4, 0.0, 1.3), (2.4, 0.0, 1.3), (3.4, 0.0, 1.3), (4.4, 0.0, 1.3))
-
-
-def look(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = np.asarray(target, float) - eye
-    z /= np.linalg.norm(z)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
 
 
 def _points(depth: np.ndarray, unit: CameraUnit, R: np.ndarray, eye: np.ndarray, max_m: float) -> np.ndarray:
@@ -56,7 +49,7 @@ def local_model(scene, caster: Raycaster, rng: np.random.Generator, views=CORNER
         face = scene.face(face_id)
         target = face.point(s, t)
         eye = target + standoff_m * face.normal
-        R = look(eye, target)
+        R = look_at(eye, target)
         hits, radiance = caster.render(unit.rays, R, eye, LIGHT)
         chunks.append(_points(sensors.d415_depth(hits, radiance, unit, LIGHT, rng), unit, R, eye, 1.5))
     return spaced(np.concatenate(chunks), dense_m)
@@ -68,7 +61,7 @@ def site_model(scene, caster: Raycaster, rng: np.random.Generator, spacing_m: fl
     chunks = []
     for e in eyes:
         eye = np.array(e, float)
-        R = look(eye, np.array(target, float))
+        R = look_at(eye, np.array(target, float))
         hits, _ = caster.render(unit.rays, R, eye, None, with_color=False)
         chunks.append(_points(sensors.kinect_depth(hits, unit, caster, eye, R, rng, multipath), unit, R, eye, 4.5))
     return spaced(np.concatenate(chunks), spacing_m)
