@@ -244,10 +244,15 @@ class Children:
             self._on_failure(c, code)
 
     def _any_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
-        """Some pending node used a quarter of a core over the window: the start is slow, not stuck
-        (a stuck one is named once the busy ones are done)."""
-        return any(_computed(sampled.get(n), _cpu_seconds(self.children[n]) if n in self.children else None, window_s)
-                   for n in pending)
+        """The pending nodes together used a quarter of a core over the window: the start is slow,
+        not stuck (a stuck one is named once the busy ones are done). Together, because fifteen
+        nodes importing at once on two cores get an eighth of a core each."""
+        used = 0.0
+        for n in pending:
+            before, now = sampled.get(n), _cpu_seconds(self.children[n]) if n in self.children else None
+            if before is not None and now is not None:
+                used += now - before
+        return _computed(0.0, used, window_s)
 
     def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
         """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a

@@ -102,6 +102,14 @@ def test_scan_viewpoints_cover_the_patch_at_the_set_overlap_square_to_it(overlap
     for vp in views:  # square to the wall, at the standoff, on its side
         assert np.allclose(vp.rotation[:, 2], [0, 1, 0]) and abs(1.6 - vp.position[1] - 0.5) < 1e-9
         assert abs(np.linalg.det(vp.rotation) - 1) < 1e-9
+    # with a margin, the outer footprints reach that far past every edge (a screw 2 cm from the
+    # corner sits well inside a frame), with no fewer views and still the overlap
+    framed = viewpoints(patch, 0.5, overlap, 69.4, 42.5, margin_m=0.05)
+    fp = np.array([v.footprint for v in framed])
+    (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
+    assert fp[:, 0].min() == pytest.approx(u0 - 0.05) and fp[:, 1].max() == pytest.approx(u1 + 0.05)
+    assert fp[:, 2].min() == pytest.approx(v0 - 0.05) and fp[:, 3].max() == pytest.approx(v1 + 0.05)
+    assert len(framed) >= len(views)
 
 
 def test_scan_viewpoints_reach_without_colliding_with_the_real_wall():
@@ -329,3 +337,38 @@ def test_map_collision_occupied_unknown_and_where_the_robot_already_is():
     mc.replica.grid.known[block] = False
     assert mc.blocked(q, avoid_unknown=False) is None
     assert "unknown voxel" in mc.blocked(q, avoid_unknown=True)[1]
+
+
+def _corner_patches() -> list[Patch]:
+    """An inside corner: wall_a in the plane y = 1 (x 2..3.5), wall_b in x = 3.5 coming towards
+    the robot (y 0.2..1), both 2 m high; the robot is at y < 1, x < 3.5."""
+    a = Patch(id=0, normal=(0.0, -1.0, 0.0), d=1.0, centroid_m=(2.75, 1.0, 1.0), axis_u=(1.0, 0.0, 0.0),
+              axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.75, 0.75), extent_v_m=(-1.0, 1.0), area_m2=3.0, points=0,
+              vertical=True)
+    b = Patch(id=1, normal=(-1.0, 0.0, 0.0), d=3.5, centroid_m=(3.5, 0.6, 1.0), axis_u=(0.0, -1.0, 0.0),
+              axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.4, 0.4), extent_v_m=(-1.0, 1.0), area_m2=1.6, points=0,
+              vertical=True)
+    return [a, b]
+
+
+def test_an_oblique_view_behind_the_other_wall_of_a_corner_is_blocked_and_the_other_side_is_clear():
+    """A target on wall_a 2 cm from the corner: the square view and the view turned away from the
+    corner see it; turned 25 deg towards the corner the sensor is behind wall_b (its line crosses
+    wall_b 4 cm in front of wall_a, inside wall_b even if its patch stops 3 cm short of the corner);
+    a target in the middle of the wall is clear from both sides."""
+    from components.planning.stage import blocking_surface, oblique_eye
+
+    walls = _corner_patches()
+    target, n, u = np.array([3.48, 1.0, 1.0]), np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0])
+    assert blocking_surface(target + 0.35 * n, target, walls) is None
+    towards = oblique_eye(target, n, u, 0.35, 25.0, 0.0)
+    assert towards[0] > 3.5 and blocking_surface(towards, target, walls).id == 1
+    short = [walls[0], walls[1].model_copy(update={"extent_u_m": (-0.37, 0.4)})]  # stops 3 cm short
+    assert blocking_surface(towards, target, short).id == 1
+    assert blocking_surface(oblique_eye(target, n, u, 0.35, -25.0, 0.0), target, walls) is None
+    assert blocking_surface(oblique_eye(target, n, u, 0.35, 0.0, 25.0), target, walls) is None
+    middle = np.array([2.75, 1.0, 1.0])
+    for yaw in (-40.0, 40.0):
+        assert blocking_surface(oblique_eye(middle, n, u, 0.5, yaw, 0.0), middle, walls) is None
+    # a view from behind wall_a itself (the wrong side) is blocked by wall_a
+    assert blocking_surface(middle - 0.35 * n, middle + 0.02 * n, walls).id == 0

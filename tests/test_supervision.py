@@ -250,6 +250,23 @@ nodes:
         assert "Traceback" not in text
 
 
+def test_many_nodes_starting_together_on_few_cores_count_as_computing(monkeypatch):
+    """Fifteen nodes importing at once on two cores get an eighth of a core each: together they
+    are busy (the start is extended); the same nodes idle are not."""
+    from types import SimpleNamespace
+
+    from runtime import children as ch
+
+    kids = ch.Children.__new__(ch.Children)
+    names = [f"n{i}" for i in range(15)]
+    kids.children = {n: SimpleNamespace(name=n) for n in names}
+    sampled = {n: 10.0 for n in names}
+    monkeypatch.setattr(ch, "_cpu_seconds", lambda c: 10.0 + 2 / 15 * 30.0)  # 2 cores shared over 30 s
+    assert kids._any_busy(names, sampled, 30.0)
+    monkeypatch.setattr(ch, "_cpu_seconds", lambda c: 10.01)
+    assert not kids._any_busy(names, sampled, 30.0)
+
+
 def test_corrupt_and_missing_recordings_are_reported(tmp_path):
     garbage = tmp_path / "g.mcap"
     garbage.write_bytes(b"\x89MCAP0\r\n" + os.urandom(500))

@@ -4,7 +4,9 @@ Once the registrar's defect map has come (``defects``) and the sequencer starts 
 defects of the chosen ``kinds`` are visited in a short order (``planning.tour``): the
 ``laser_cross`` frame ``standoff_m`` off the surface, its beam square onto the defect's registered
 position (the surface's normal from the defect map, turned to the robot's side); where that view
-is blocked (a corner, the floor) the ``alternatives`` are tried, as the screw check does. At each
+is blocked (a corner, the floor) the ``alternatives`` are tried, as the screw check does, each only
+when its line of sight passes through no known surface (the segmenter's ``patches``, or the drawn
+surfaces of a mission without segmentation). At each
 reached view a capture of the finders marks the moment the cross is on the defect: the evaluator
 compares the true laser hit then (``sim/_truth/laser_hit``, never an input here) with the defect's
 true position. Publishes its plan (``plan``: one view per defect, with the defect id and the
@@ -16,9 +18,9 @@ import numpy as np
 from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
-from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at, oblique_eye
+from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
-from schemas.planning import View, ViewPlan
+from schemas.planning import Patch, SurfacePatches, View, ViewPlan
 from schemas.registration import Defect, DefectKind, DefectMap
 from schemas.robot import CaptureInfo, MoveResult
 
@@ -36,8 +38,8 @@ class Highlighter(StagePlanner):
              (0.5, 0.0, 35.0)], description="(standoff m, yaw deg, pitch deg) tried in turn when the square view fails")
         sensors: list[str] = Field(["lrf"], description="captured at each defect: the moment the cross is on it")
 
-    inputs = {**StagePlanner.inputs, "defects": DefectMap}
-    optional_inputs = StagePlanner.optional_inputs | {"map_info", "map_updates", "map_stats"}
+    inputs = {**StagePlanner.inputs, "defects": DefectMap, "patches": SurfacePatches}
+    optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats"}
     outputs = {**StagePlanner.outputs, "plan": ViewPlan}
 
     def stage_setup(self) -> None:
@@ -45,6 +47,15 @@ class Highlighter(StagePlanner):
         self.plan: list[ViewChoice] = []
         self.record: list[View] = []
         self.lengths = (0.0, 0.0)
+        self.surfaces: list[Patch] = []
+
+    def on_patches(self, msg: SurfacePatches) -> None:
+        self.surfaces = list(msg.patches)
+
+    def sight_surfaces(self) -> list[Patch]:
+        if not self.surfaces and self.mission.site is not None:
+            self.surfaces = [Patch.of_nominal(i, f) for i, f in enumerate(self.mission.site.nominal_surfaces)]
+        return self.surfaces
 
     def on_defects(self, msg: DefectMap) -> None:
         self.defects = [d for d in msg.defects if d.kind in self.config.kinds]
@@ -68,7 +79,7 @@ class Highlighter(StagePlanner):
             u = np.cross(UP, n) if abs(n @ UP) < 0.9 else np.array([1.0, 0.0, 0.0])
             u /= np.linalg.norm(u)
             eye = p + c.standoff_m * n
-            view = ViewChoice(eye, look_at(eye, p), list(c.sensors), c.frame, f"{d.id} ({d.kind})",
+            view = ViewChoice(eye, look_at(eye, p), list(c.sensors), c.frame, f"{d.id} {d.kind}",
                               {"defect": d.id, "index": len(self.record), "option": 0, "target": p, "normal": n, "u": u},
                               free_roll=True)
             self.plan.append(view)
@@ -92,13 +103,9 @@ class Highlighter(StagePlanner):
         self._publish_plan()
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
-        k = view.extra["option"]
-        if k < len(self.config.alternatives):
-            standoff, yaw, pitch = self.config.alternatives[k]
-            eye = oblique_eye(view.extra["target"], view.extra["normal"], view.extra["u"], standoff, yaw, pitch)
-            self.plan.insert(0, ViewChoice(eye, look_at(eye, view.extra["target"]), view.sensors, view.frame,
-                                           f"{view.label.split(' [')[0]} [{standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f}]",
-                                           {**view.extra, "option": k + 1}, free_roll=True))
+        alternative = self.oblique_alternative(view)
+        if alternative is not None:
+            self.plan.insert(0, alternative)
             return
         r = self.record[view.extra["index"]]
         r.status, r.detail = "skipped", f"{result.status}: {result.detail[:80]}"

@@ -47,6 +47,36 @@ def oblique_eye(target: np.ndarray, normal: np.ndarray, along: np.ndarray, stand
     return np.asarray(target, float) + standoff_m * (np.cos(p) * (np.cos(y) * n + np.sin(y) * u) + np.sin(p) * up)
 
 
+def blocking_surface(eye: np.ndarray, target: np.ndarray, surfaces: list, margin_m: float = 0.05,
+                     at_target_m: float = 0.015):
+    """The first known surface (``Patch``: plane and extent) that the straight line from ``eye`` to
+    ``target`` passes through before it reaches the target, or None when the line is clear.
+
+    A crossing within ``at_target_m`` of the target is the target's own surface (or the other wall
+    of the corner it sits in); extents grow by ``margin_m`` since a segmented patch stops short of
+    its corner. Why: an oblique view beside an inside corner can put the sensor behind the other
+    wall, where the arm still reaches (the wall is a board on a frame) but the beam meets the wall.
+    """
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    ray = target - eye
+    length = float(np.linalg.norm(ray))
+    best, best_t = None, np.inf
+    for patch in surfaces:
+        n = np.asarray(patch.normal, float)
+        a, b = float(n @ eye + patch.d), float(n @ target + patch.d)
+        if a * b >= 0 or abs(a - b) < 1e-12:
+            continue
+        t = a / (a - b)
+        if (1 - t) * length < at_target_m or t >= best_t:
+            continue
+        x = eye + t * ray - np.asarray(patch.centroid_m, float)
+        su, sv = float(x @ np.asarray(patch.axis_u)), float(x @ np.asarray(patch.axis_v))
+        (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
+        if u0 - margin_m <= su <= u1 + margin_m and v0 - margin_m <= sv <= v1 + margin_m:
+            best, best_t = patch, t
+    return best
+
+
 @dataclass
 class ViewChoice:
     """Where to look from (``frame`` at ``position``/``rotation``); ``frame`` None: capture where
@@ -125,6 +155,32 @@ class StagePlanner(Node):
 
     def status_extra(self) -> dict:
         return {}
+
+    def sight_surfaces(self) -> list:
+        """The known surfaces (``Patch``) a view's line of sight must not pass through."""
+        return []
+
+    def oblique_alternative(self, view: ViewChoice) -> ViewChoice | None:
+        """The next of the config's ``alternatives`` (standoff m, yaw deg, pitch deg: oblique views
+        onto the same ``extra['target']``) whose line of sight is clear of ``sight_surfaces``; None
+        when none is left. A view whose line is blocked is skipped without moving (and logged)."""
+        options = self.config.alternatives
+        k, surfaces = view.extra["option"], self.sight_surfaces()
+        base = view.label.split(" (")[0]
+        while k < len(options):
+            standoff, yaw, pitch = options[k]
+            k += 1
+            target = view.extra["target"]
+            eye = oblique_eye(target, view.extra["normal"], view.extra["u"], standoff, yaw, pitch)
+            wall = blocking_surface(eye, target, surfaces)
+            if wall is not None:
+                self.log(f"{base}: the view at yaw {yaw:+.0f}, pitch {pitch:+.0f} would look through surface "
+                         f"{wall.id}, not tried")
+                continue
+            return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame,
+                              f"{base} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})",
+                              {**view.extra, "option": k}, free_roll=True)
+        return None
 
     def avoid_unknown(self) -> bool:
         return False

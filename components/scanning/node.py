@@ -39,6 +39,8 @@ class Scanner(StagePlanner):
     class Config(StageConfig):
         standoff_m: float = Field(0.5, gt=0.2, lt=1.5, description="D415 distance from the surface")
         overlap: float = Field(0.2, ge=0, lt=0.9, description="of a footprint, between neighbouring views")
+        margin_m: float = Field(0.05, ge=0, lt=0.3, description="the outer views' footprints end this far beyond "
+                                "the patch's edges (what sits at an edge is inside a frame, not at its border)")
         frame: str = "d415_optical"
         sensors: list[str] = Field(["d415", "lrf"])
         backoff_m: float = Field(0.1, gt=0)
@@ -97,7 +99,7 @@ class Scanner(StagePlanner):
             for pts in self.early_points:
                 self.measured.add(pts)
             self.early_points = []
-        views = [vp for p in chosen for vp in viewpoints(p, c.standoff_m, c.overlap, hfov, vfov)]
+        views = [vp for p in chosen for vp in viewpoints(p, c.standoff_m, c.overlap, hfov, vfov, c.margin_m)]
         self.coverage_planned = float(np.mean([covered_fraction(p, [v for v in views if v.patch == p.id])
                                                for p in chosen]))
         start = self.sensor_pose.get("d415", np.eye(4))[:3, 3]

@@ -2,7 +2,9 @@
 
 At ``standoff_m`` the camera sees w x h = 2 d tan(hfov/2) x 2 d tan(vfov/2) of a plane it faces;
 views are laid out in a grid over the patch's extent so neighbours overlap by at least ``overlap``
-of a footprint and the outer footprints end at the patch's edges. Each view looks along the
+of a footprint and the outer footprints end ``margin_m`` beyond the patch's edges (a screw a few cm
+from an edge or an inside corner then lies inside a frame, not at its border, where the detector's
+crop would run off the image). Each view looks along the
 patch's normal (optical z = -normal), its x along the patch's horizontal axis.
 """
 from __future__ import annotations
@@ -36,15 +38,17 @@ def _centres(lo: float, hi: float, size: float, overlap: float) -> np.ndarray:
     return np.linspace(lo + size / 2, hi - size / 2, n)
 
 
-def viewpoints(patch: Patch, standoff_m: float, overlap: float, hfov_deg: float, vfov_deg: float) -> list[Viewpoint]:
+def viewpoints(patch: Patch, standoff_m: float, overlap: float, hfov_deg: float, vfov_deg: float,
+               margin_m: float = 0.0) -> list[Viewpoint]:
     n, u, v = (np.array(x, float) for x in (patch.normal, patch.axis_u, patch.axis_v))
     c = np.array(patch.centroid_m)
     w, h = footprint(standoff_m, hfov_deg, vfov_deg)
     rotation = np.column_stack([u, np.cross(-n, u), -n])  # x along u, z into the patch
     out = []
-    vs = _centres(*patch.extent_v_m, h, overlap)[::-1]  # top row first
+    (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
+    vs = _centres(v0 - margin_m, v1 + margin_m, h, overlap)[::-1]  # top row first
     for r, b in enumerate(vs):
-        us = _centres(*patch.extent_u_m, w, overlap)
+        us = _centres(u0 - margin_m, u1 + margin_m, w, overlap)
         for k, a in enumerate(us if r % 2 == 0 else us[::-1]):  # serpentine (the tour reorders anyway)
             out.append(Viewpoint(patch.id, r, k, c + a * u + b * v + standoff_m * n, rotation,
                                  (a - w / 2, a + w / 2, b - h / 2, b + h / 2)))

@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
-from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at, oblique_eye
+from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
 from components.screws.laser import beam_point, protrusion_mm, state
 from schemas.capture import Capture
@@ -55,6 +55,7 @@ class ScrewChecker(StagePlanner):
     def stage_setup(self) -> None:
         self.detections: ScrewDetections | None = None
         self.patches: list[Patch] = []
+        self.all_patches: list[Patch] = []
         self.plan: list[ViewChoice] = []
         self.record: list[View] = []
         self.readings: dict[tuple[str, str], np.ndarray] = {}
@@ -73,6 +74,7 @@ class ScrewChecker(StagePlanner):
     def on_patches(self, msg: SurfacePatches) -> None:
         chosen = set(msg.chosen)
         self.patches = [p for p in msg.patches if p.id in chosen] or list(msg.patches)
+        self.all_patches = list(msg.patches)
 
     def _wall_at(self, p: np.ndarray) -> Patch | None:
         """The chosen patch (or, without a segmenter, the drawn surface) whose plane is nearest."""
@@ -138,21 +140,17 @@ class ScrewChecker(StagePlanner):
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
         """Try the beam from the next of the ``alternatives`` (the same spot); skip when none is left."""
-        k = view.extra["option"]
-        if k < len(self.config.alternatives):
-            self.plan.insert(0, self._alternative(view, k))
+        alternative = self.oblique_alternative(view)
+        if alternative is not None:
+            self.plan.insert(0, alternative)
             return
         r = self.record[view.extra["index"]]
         r.status, r.detail = "skipped", f"{result.status}: {result.detail[:80]}"
         self._publish_plan()
 
-    def _alternative(self, view: ViewChoice, k: int) -> ViewChoice:
-        standoff, yaw, pitch = self.config.alternatives[k]
-        target = view.extra["target"]
-        eye = oblique_eye(target, view.extra["normal"], view.extra["u"], standoff, yaw, pitch)
-        label = f"{view.label.split(' (')[0]} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})"
-        return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame, label,
-                          {**view.extra, "option": k + 1}, free_roll=True)
+    def sight_surfaces(self) -> list[Patch]:
+        self._wall_at(np.zeros(3))  # the drawn surfaces stand in when there is no segmentation
+        return self.all_patches or self.patches
 
     def _judge(self, i: int) -> None:
         got = [self.readings.get((i, side)) for side in SIDES]
