@@ -60,6 +60,26 @@ def test_flatness_of_a_tilted_board_with_and_without_a_bulge(bulge_mm):
     assert abs(fmap.area_m2 - 3.0) < 0.05
 
 
+def test_smoothing_the_map_removes_the_noise_in_the_max_and_keeps_the_fraction():
+    """A bulge seen with the whole mission's noise (1.5 mm a point, one or two points a 5 mm cell):
+    unsmoothed, the max displacement is the noise's extreme (> 1 mm over the truth); averaged over
+    35 mm it is back within 1 mm and the not-flat fraction stays within its ±0.5 pp; a flat noisy
+    board stays flat."""
+    rng = np.random.default_rng(11)
+    for bulge_mm in (16.0, 0.0):
+        local, w_of = board(rng, bulge_mm, n=240_000, noise_mm=1.5, flying=0.0)
+        plane = pca_plane(local)
+        raw = flatness_map(local, plane, cell_m=0.005)
+        smooth = flatness_map(local, plane, cell_m=0.005, smooth_cells=7)
+        true_frac, true_max, _ = truth(w_of, 0.010)
+        if bulge_mm:
+            assert raw.max_deviation_m() - true_max > 0.001  # the noise's extreme, left in
+            assert abs(smooth.max_deviation_m() - true_max) < 0.0005
+            assert abs(smooth.not_flat_fraction(0.010) - true_frac) < 0.005
+        else:
+            assert smooth.not_flat_fraction(0.010) == 0.0 and smooth.max_deviation_m() < 0.001
+
+
 def test_the_robust_plane_is_the_board_not_the_bulge():
     rng = np.random.default_rng(6)
     local, _ = board(rng, 28.0, flying=0.0)

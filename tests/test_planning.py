@@ -102,13 +102,13 @@ def test_scan_viewpoints_cover_the_patch_at_the_set_overlap_square_to_it(overlap
     for vp in views:  # square to the wall, at the standoff, on its side
         assert np.allclose(vp.rotation[:, 2], [0, 1, 0]) and abs(1.6 - vp.position[1] - 0.5) < 1e-9
         assert abs(np.linalg.det(vp.rotation) - 1) < 1e-9
-    # with a margin, the outer footprints reach that far past every edge (a screw 2 cm from the
-    # corner sits well inside a frame), with no fewer views and still the overlap
+    # with a margin, the outer footprints reach that far past both ends along the wall (a screw 2 cm
+    # from the corner sits well inside a frame), top and bottom as before
     framed = viewpoints(patch, 0.5, overlap, 69.4, 42.5, margin_m=0.05)
     fp = np.array([v.footprint for v in framed])
     (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
     assert fp[:, 0].min() == pytest.approx(u0 - 0.05) and fp[:, 1].max() == pytest.approx(u1 + 0.05)
-    assert fp[:, 2].min() == pytest.approx(v0 - 0.05) and fp[:, 3].max() == pytest.approx(v1 + 0.05)
+    assert fp[:, 2].min() == pytest.approx(v0) and fp[:, 3].max() == pytest.approx(v1)
     assert len(framed) >= len(views)
 
 

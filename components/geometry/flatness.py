@@ -14,6 +14,14 @@ plane, the dense cloud also has the frame's edge, a stud, the next board's end. 
 keeps the largest set of cells connected through neighbours whose deviations differ by less than
 ``step_m`` (a bulge changes by well under a millimetre from one 5 mm cell to the next; an edge by
 centimetres) and drops the rest (scipy's connected components on the cell graph).
+
+``smooth_cells``: the kept cells' deviations are then averaged over a window of that many cells a
+side (measured cells only). A wall's bulges change over decimetres, the D415's noise and the
+millimetre offsets between overlapping frames over a few centimetres; left in, that noise lifts
+the max by the noise's extreme (tests/test_geometry.py) and, where frames disagree by a millimetre
+or two on a bulge's flank, pushes cells across the threshold. Measured on the whole mission
+(seed 7, the mapper's cloud offline): wall_b not flat +1.95 pp off the truth unsmoothed, +0.90
+over 35 mm; max +1.25 / +0.79 mm (wall_a +1.02 / +0.33 mm).
 """
 from __future__ import annotations
 
@@ -21,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from scipy.ndimage import uniform_filter
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -109,7 +118,18 @@ def in_plane_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(n, u)
 
 
-def flatness_map(points: np.ndarray, plane: Plane, cell_m: float = 0.005, step_m: float | None = 0.003) -> FlatnessMap:
+def smoothed(deviation_m: np.ndarray, cells: int) -> np.ndarray:
+    """The mean of the measured cells in a ``cells`` x ``cells`` window around each measured cell."""
+    if cells <= 1:
+        return deviation_m
+    ok = np.isfinite(deviation_m)
+    total = uniform_filter(np.where(ok, deviation_m, 0.0), cells, mode="constant")
+    share = uniform_filter(ok.astype(np.float64), cells, mode="constant")
+    return np.where(ok, total / np.maximum(share, 1e-12), np.nan)
+
+
+def flatness_map(points: np.ndarray, plane: Plane, cell_m: float = 0.005, step_m: float | None = 0.003,
+                 smooth_cells: int = 1) -> FlatnessMap:
     p = np.asarray(points, float)
     u_axis, v_axis = in_plane_axes(plane.normal)
     d = p - plane.centroid
@@ -132,4 +152,4 @@ def flatness_map(points: np.ndarray, plane: Plane, cell_m: float = 0.005, step_m
     if step_m is not None:  # the board's sheet only
         off = ~main_sheet(grid, step_m)
         grid[off], n[off] = np.nan, 0
-    return FlatnessMap(plane, u_axis, v_axis, lo, cell_m, grid, n)
+    return FlatnessMap(plane, u_axis, v_axis, lo, cell_m, smoothed(grid, smooth_cells), n)

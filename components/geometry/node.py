@@ -5,7 +5,7 @@ the dense inspection cloud (``mapper/dense``, every point the D415 frames added,
 poses) is split among the surfaces the mission chose (``segmenter/patches``): a point belongs to
 the chosen patch whose plane it is nearest, within ``assign_m`` of it and inside its extent. Per
 surface: the paper's PCA plane (``plane.fit_plane``, gross outliers out first), the flatness map
-(``flatness``: median deviation per cell), the not-flat fraction beyond ``threshold_mm`` and the
+(``flatness``: median deviation per cell, averaged over ``smooth_m``), the not-flat fraction beyond ``threshold_mm`` and the
 largest displacement; the robust (board) plane beside it. The corner: the two chosen surfaces
 that meet (their maps come within ``corner_gap_m``), the angle from their normals towards the
 inspector, and its deviation from ``expected_angle_deg``. It reads nothing but its inputs.
@@ -76,6 +76,8 @@ class GeometryDetector(Node):
         board_scale_m: float = Field(0.003, gt=0, description="the robust (board) plane's scale")
         min_points: int = Field(3, ge=1, description="a cell needs this many points to count for the max")
         step_m: float = Field(0.003, gt=0, description="neighbouring cells differing more are not one sheet (an edge)")
+        smooth_m: float = Field(0.035, ge=0, description="the flatness map is averaged over this window (well under a "
+                                "bulge's decimetres, over the sensor noise's few cm; 0: not at all): flatness.smoothed")
         corner_gap_m: float = Field(0.1, gt=0, description="two surfaces whose maps come this close meet")
         inspector_m: tuple[float, float, float] = Field((2.9, 0.0, 1.0), description="normals point to this side")
 
@@ -133,7 +135,7 @@ class GeometryDetector(Node):
             # and once more on one point per cell: the truth's plane weighs by area, raw points weigh
             # by how many frames overlapped there (seed 7's wall_a: 0.5 pp closer to the truth)
             plane = pca_plane(fmap.cell_points()).facing(inspector)
-            fmap = flatness_map(sheet, plane, c.cell_m, c.step_m)
+            fmap = flatness_map(sheet, plane, c.cell_m, c.step_m, self._smooth_cells())
             used += len(sheet)
             sid = f"patch_{patch.id}"
             surfaces.append(SurfaceReport(
@@ -159,6 +161,10 @@ class GeometryDetector(Node):
             report.corner_angle_deg = angle
             report.corner_angle_deviation_deg = angle - c.expected_angle_deg
         return report, maps
+
+    def _smooth_cells(self) -> int:
+        cells = int(round(self.config.smooth_m / self.config.cell_m))
+        return cells + 1 - cells % 2 if cells > 1 else 1  # odd: centred on the cell
 
     def _corner(self, maps: list[FlatnessMap]) -> tuple[int, int] | None:
         """The two surfaces that meet (closest approach within corner_gap_m, normals apart)."""

@@ -40,7 +40,7 @@ class Scanner(StagePlanner):
         standoff_m: float = Field(0.5, gt=0.2, lt=1.5, description="D415 distance from the surface")
         overlap: float = Field(0.2, ge=0, lt=0.9, description="of a footprint, between neighbouring views")
         margin_m: float = Field(0.05, ge=0, lt=0.3, description="the outer views' footprints end this far beyond "
-                                "the patch's edges (what sits at an edge is inside a frame, not at its border)")
+                                "the patch's ends along the wall (what sits at an end is inside a frame, not at its border)")
         frame: str = "d415_optical"
         sensors: list[str] = Field(["d415", "lrf"])
         backoff_m: float = Field(0.1, gt=0)

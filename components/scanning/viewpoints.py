@@ -2,9 +2,10 @@
 
 At ``standoff_m`` the camera sees w x h = 2 d tan(hfov/2) x 2 d tan(vfov/2) of a plane it faces;
 views are laid out in a grid over the patch's extent so neighbours overlap by at least ``overlap``
-of a footprint and the outer footprints end ``margin_m`` beyond the patch's edges (a screw a few cm
-from an edge or an inside corner then lies inside a frame, not at its border, where the detector's
-crop would run off the image). Each view looks along the
+of a footprint and the outer footprints end ``margin_m`` beyond the patch's ends along its
+horizontal axis (a screw a few cm from a wall's free end or an inside corner then lies inside a
+frame, not at its border, where the detector's crop would run off the image; not past the top and
+bottom, where the floor and the arm's reach would push the views oblique). Each view looks along the
 patch's normal (optical z = -normal), its x along the patch's horizontal axis.
 """
 from __future__ import annotations
@@ -46,7 +47,7 @@ def viewpoints(patch: Patch, standoff_m: float, overlap: float, hfov_deg: float,
     rotation = np.column_stack([u, np.cross(-n, u), -n])  # x along u, z into the patch
     out = []
     (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
-    vs = _centres(v0 - margin_m, v1 + margin_m, h, overlap)[::-1]  # top row first
+    vs = _centres(v0, v1, h, overlap)[::-1]  # top row first
     for r, b in enumerate(vs):
         us = _centres(u0 - margin_m, u1 + margin_m, w, overlap)
         for k, a in enumerate(us if r % 2 == 0 else us[::-1]):  # serpentine (the tour reorders anyway)
