@@ -189,6 +189,16 @@ class Recording:
             raise RecordingError(f"{self.path}: corrupt data while reading ({type(exc).__name__}: {exc}); "
                                  f"try: qam recover {self.path}") from None
 
+    def last(self, topic: str, model):
+        """The last message on ``topic`` decoded as ``model`` (a schemas message type), None when
+        the topic is absent or empty: what a run ended with."""
+        if topic not in self.topics:
+            return None
+        found = None
+        for m in self.messages(topics=[topic]):
+            found = m
+        return model.codec().decode(found.data) if found is not None else None
+
     def metadata(self) -> dict[str, dict[str, str]]:
         return {m.name: dict(m.metadata) for m in self._reader.iter_metadata()}
 

@@ -59,6 +59,11 @@ class Patch(BaseModel):
                    axis_u=tuple(face.e_s.tolist()), axis_v=(0.0, 0.0, 1.0), extent_u_m=(-half_u, half_u),
                    extent_v_m=(-half_v, half_v), area_m2=face.length_m * face.height_m, points=0, vertical=True)
 
+    @classmethod
+    def of_site(cls, site) -> list["Patch"]:
+        """The mission's drawn surfaces (``site.nominal_surfaces``; none without a site) as patches."""
+        return [cls.of_nominal(i, f) for i, f in enumerate(site.nominal_surfaces)] if site is not None else []
+
 
 class SurfacePatches(Message):
     """The segmentation of the reconstructed target: patches with ids stable for the same input."""

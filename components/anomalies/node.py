@@ -63,7 +63,7 @@ class AnomalyDetector(Node):
         if self.patches is not None and self.patches.chosen:
             named = [(f"patch_{p.id}", p) for p in self.patches.patches if p.id in self.patches.chosen]
         elif self.mission.site is not None and self.mission.site.nominal_surfaces:
-            named = [(f.id, Patch.of_nominal(i, f)) for i, f in enumerate(self.mission.site.nominal_surfaces)]
+            named = list(zip((f.id for f in self.mission.site.nominal_surfaces), Patch.of_site(self.mission.site)))
         else:
             self._status("failed", "no surfaces to map anomalies on: no chosen patches and no nominal surfaces")
             self.finished = True

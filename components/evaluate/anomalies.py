@@ -29,11 +29,8 @@ from schemas.scene import SceneSpec
 
 
 def detections(run_dir: Path, topic: str = "anomalies/anomalies") -> AnomalyDetections | None:
-    last = None
     with Recording(run_dir) as rec:
-        for m in rec.messages(topics=[topic]):
-            last = AnomalyDetections.codec().decode(m.data)
-    return last
+        return rec.last(topic, AnomalyDetections)
 
 
 def _surface(grid) -> Surface:

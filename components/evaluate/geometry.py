@@ -20,10 +20,7 @@ from schemas.inspection import GeometryReport, InspectionReport
 
 def measured_report(run_dir: Path) -> GeometryReport | None:
     with Recording(run_dir) as rec:
-        last = None
-        for m in rec.messages(topics=["geometry/report"]):
-            last = GeometryReport.codec().decode(m.data)
-    return last
+        return rec.last("geometry/report", GeometryReport)
 
 
 def compare(measured: GeometryReport, truth: InspectionReport) -> dict:

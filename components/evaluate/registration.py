@@ -25,12 +25,8 @@ from schemas.robot import CaptureTruth
 
 
 def last(run_dir: Path, topic: str, model):
-    out = None
     with Recording(run_dir) as rec:
-        if topic in rec.topics:
-            for m in rec.messages(topics=[topic]):
-                out = model.codec().decode(m.data)
-    return out
+        return rec.last(topic, model)
 
 
 def _truth_points(truth: InspectionReport) -> dict[str, dict[str, np.ndarray]]:

@@ -23,11 +23,8 @@ from schemas.inspection import InspectionReport, ScrewDetections
 def detections(run_dir: Path, topics=("screw_check/screws", "screws/screws")) -> tuple[str, ScrewDetections] | None:
     with Recording(run_dir) as rec:
         for topic in topics:
-            last = None
-            for m in rec.messages(topics=[topic]):
-                last = ScrewDetections.codec().decode(m.data)
-            if last is not None:
-                return topic, last
+            if (found := rec.last(topic, ScrewDetections)) is not None:
+                return topic, found
     return None
 
 

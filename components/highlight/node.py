@@ -53,8 +53,8 @@ class Highlighter(StagePlanner):
         self.surfaces = list(msg.patches)
 
     def sight_surfaces(self) -> list[Patch]:
-        if not self.surfaces and self.mission.site is not None:
-            self.surfaces = [Patch.of_nominal(i, f) for i, f in enumerate(self.mission.site.nominal_surfaces)]
+        if not self.surfaces:
+            self.surfaces = Patch.of_site(self.mission.site)
         return self.surfaces
 
     def on_defects(self, msg: DefectMap) -> None:

@@ -177,9 +177,8 @@ class Registrar(Node):
     def _defects(self, lock: np.ndarray, sigma_mm: float) -> list:
         planes = [(s.normal, s.centroid_m) for s in self.geometry.surfaces] if self.geometry is not None else []
         planes += [(g.normal, g.origin_m) for g in self.anomalies.grids] if self.anomalies is not None else []
-        if not planes and self.mission.site is not None:  # nothing measured: the site's drawing
-            planes = [(p.normal, p.centroid_m) for p in (Patch.of_nominal(i, f) for i, f in
-                                                         enumerate(self.mission.site.nominal_surfaces))]
+        if not planes:  # nothing measured: the site's drawing
+            planes = [(p.normal, p.centroid_m) for p in Patch.of_site(self.mission.site)]
         mapper = DefectMapper(self.model, lock, sigma_mm, self.config.defects, planes)
         out = []
         if self.screws:  # the laser-checked list when there is one (states), else the detector's

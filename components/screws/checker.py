@@ -78,8 +78,8 @@ class ScrewChecker(StagePlanner):
 
     def _wall_at(self, p: np.ndarray) -> Patch | None:
         """The chosen patch (or, without a segmenter, the drawn surface) whose plane is nearest."""
-        if not self.patches and self.mission.site is not None:
-            self.patches = [Patch.of_nominal(i, f) for i, f in enumerate(self.mission.site.nominal_surfaces)]
+        if not self.patches:
+            self.patches = Patch.of_site(self.mission.site)
         if not self.patches:
             return None
         return min(self.patches, key=lambda pa: abs(float(np.dot(pa.normal, p) + pa.d)))
