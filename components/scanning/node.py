@@ -216,8 +216,9 @@ class Scanner(StagePlanner):
 class CloseScanner(Scanner):
     """The same local scanning path, nearer the board, for the surface-anomaly detector (paper: the
     anomalies show best at a smaller distance than the screws; its 50 cm depth cut): more overlap,
-    so that an anomaly cut by one view's edge is whole in the next, and no gap rounds (their views
-    are far for this standoff)."""
+    so that an anomaly cut by one view's edge is whole in the next, no gap rounds (their views
+    are far for this standoff) and no margin past the patch's ends (its views already overlap; the
+    margin moved the close tiles and cut two discolorations by 15 % on seed 7)."""
 
     stage = "close_scan"
 
@@ -225,3 +226,4 @@ class CloseScanner(Scanner):
         standoff_m: float = Field(0.38, gt=0.2, lt=0.5, description="D415 distance from the surface")
         overlap: float = Field(0.35, ge=0, lt=0.9)
         gap_rounds: int = Field(0, ge=0)
+        margin_m: float = Field(0.0, ge=0, lt=0.3)
