@@ -82,6 +82,33 @@ def test_a_wall_without_anomalies_gives_none(leg_b):
     assert [a.id for a in result.anomalies] == []  # not even a 2-D candidate
 
 
+def _four_frames_meeting_at(face: NominalSurface, s: float, t: float, standoff_m: float = 0.38):
+    """Four views whose corners meet at (s, t): whatever is there is cut by every frame's edge."""
+    K = D415.scaled(0.5).K()
+    half_w, half_h = 0.95 * standoff_m * 320 / K[0, 0], 0.95 * standoff_m * 180 / K[1, 1]
+    return _grid([s - half_w, s + half_w], [t - half_h, t + half_h])
+
+
+@pytest.mark.parametrize("stains", [1, 0])
+def test_a_stain_cut_by_every_frames_edge_is_found_whole(stains):
+    """No frame sees the stain whole (a quarter in each): the quarters are one anomaly on the
+    surface, with its full area; the twin without the stain finds nothing in the same views."""
+    spec = SceneSpec(room={"obstacles": 0})
+    truth = generate(spec, 7).ground_truth
+    stain = next(a for a in truth.anomalies if a.surface == "wall_a" and a.kind == "discoloration")
+    s, t = stain.centroid_m[0] - WALL_A.start_m[0], stain.centroid_m[2]
+    if not stains:
+        spec = SceneSpec(room={"obstacles": 0}, anomalies={"discolorations": 0, "cracks": 0})
+    scene, result, faces = _sweep(spec, WALL_A, _four_frames_meeting_at(WALL_A, s, t))
+    if not stains:
+        assert result.accepted == [] and result.anomalies == []
+        return
+    r = compare(result, scene.ground_truth, faces)
+    row = next(a for a in r["anomalies"] if a["truth"] == stain.id)
+    assert row["kinds"] == ["discoloration"] and row["iou"] >= 0.9 and abs(row["area_error"]) <= 0.1, row
+    assert r["false"] == []
+
+
 def test_the_papers_area_rule_and_the_min_area_rule():
     areas = np.array([20.0, 30.0, 25.0, 40000.0, 600.0])  # grain, a screw, a stain, a crack
     assert list(select(areas, "paper", 150)) == [3]  # mean + 1 sigma: only the stain (the crack is lost)

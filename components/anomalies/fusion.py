@@ -3,8 +3,9 @@ theory, to compensate for illumination variations and shadows).
 
 The sources, one mass function each (``dempster.Mass``):
 - every frame that saw the candidate: it flagged (at least ``flagged_share`` of the candidate's
-  cells) -> {defect}, else -> {clear}, with ``frame_strength``, discounted by the frame's lighting
-  reliability (``edges.lighting_reliability``: a frame under a harsh, shadowed light says less);
+  cells it judged) -> {defect}, else -> {clear}, with ``frame_strength``, discounted by the frame's
+  lighting reliability (``edges.lighting_reliability``: a frame under a harsh, shadowed light says
+  less) and by how much of the candidate it judged (``view_weight``);
 - the 3-D relief (sharp depth changes in the fused stereo + laser depth) over the candidate: where
   at least ``relief_share`` of it stands out -> {defect} with ``relief_strength``; flat -> {clear}
   with only ``flat_strength``: discoloration is flat, so flatness is weak evidence.
@@ -30,6 +31,16 @@ class FusionConfig(BaseModel):
     relief_share: float = Field(0.3, gt=0, le=1)
     relief_strength: float = Field(0.7, gt=0, lt=1)
     flat_strength: float = Field(0.1, ge=0, lt=1, description="flat is weak evidence: stains and hairline cracks are flat")
+    full_view: float = Field(0.33, gt=0, le=1, description="a frame that judged this share of a candidate has its "
+                             "full say; less, proportionally less")
+    least_view: float = Field(0.05, ge=0, lt=1, description="a frame that judged less of a candidate has no say")
+
+
+def view_weight(judged_share: float, cfg: FusionConfig) -> float:
+    """How much of a frame's say it has on a candidate of which it judged ``judged_share``."""
+    if judged_share < cfg.least_view:
+        return 0.0
+    return min(1.0, judged_share / cfg.full_view)
 
 
 def frame_mass(flagged_share: float, reliability: float, cfg: FusionConfig) -> Mass:

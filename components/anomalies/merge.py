@@ -21,7 +21,7 @@ import numpy as np
 
 from components.anomalies.creases import facing
 from components.anomalies.edges import pixel_area_mm2
-from components.anomalies.fusion import FusionConfig, fuse
+from components.anomalies.fusion import FusionConfig, fuse, view_weight
 from components.anomalies.grid import Surface, lift_pixels
 from components.anomalies.relief import ReliefConfig, relief_map
 from schemas.inspection import AnomalyDetection, AnomalyDetections, VolumetricDefect
@@ -184,15 +184,19 @@ class SurfaceVotes:
                           s.px_m * 1000, self.relief_config)
 
     def _evidence(self, k: int, surface: Surface, region: np.ndarray, raised: np.ndarray) -> dict:
-        """The candidate's sources, fused (see ``fusion``): every frame that could judge at least
-        a third of it, by the share it flagged of what it judged, and the relief over it."""
+        """The candidate's sources, fused (see ``fusion``): every frame that could judge part of it,
+        by the share it flagged of what it judged, its say discounted by how much of the candidate
+        that part is (``fusion.view_weight``: a stain cut by every frame's edge is a quarter in each
+        of four frames, and four quarters say as much as one frame seeing it whole), and the
+        relief over it."""
         cells = np.flatnonzero(region.ravel())
         rows, cols = np.divmod(cells, surface.width)
         frames = []
         for f in self.footprints[k]:
             judged = f.judges(rows, cols)
-            if judged.sum() * 3 >= len(cells):
-                frames.append((float(np.isin(cells[judged], f.flagged).mean()), f.reliability))
+            weight = view_weight(judged.sum() / len(cells), self.fusion)
+            if weight > 0:
+                frames.append((float(np.isin(cells[judged], f.flagged).mean()), f.reliability * weight))
         relief_share = float(raised.ravel()[cells].mean())
         m, conflict, accepted = fuse(frames, relief_share, self.fusion)
         return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,
