@@ -27,8 +27,8 @@ nodes:
              map_info: mapper/info, map_updates: mapper/updates}
   - name: mapper
     component: components.mapping.node:Mapper
-    config: {resolution_m: 0.1, carve_margin_m: 0.1, fine: {box: *target, resolution_m: 0.04}}
-    inputs: {capture: sim/captures}
+    config: {dense_from_stage: scan, resolution_m: 0.1, carve_margin_m: 0.1, fine: {box: *target, resolution_m: 0.04}}
+    inputs: {capture: sim/captures, stage: sequencer/stage}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
     config: {stages: [explore, nbv, segment, scan, geometry]}

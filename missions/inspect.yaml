@@ -37,8 +37,8 @@ nodes:
              map_info: mapper/info, map_updates: mapper/updates}
   - name: mapper
     component: components.mapping.node:Mapper
-    config: {carve_margin_m: 0.08, fine: {box: *target, resolution_m: 0.02}}
-    inputs: {capture: sim/captures}
+    config: {dense_from_stage: scan, carve_margin_m: 0.08, fine: {box: *target, resolution_m: 0.02}}
+    inputs: {capture: sim/captures, stage: sequencer/stage}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
     config: {stages: [explore, nbv, segment, scan, geometry, close_scan, anomalies, screws, register, highlight]}

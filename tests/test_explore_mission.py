@@ -63,7 +63,11 @@ def test_segmentation_picks_the_mockup_faces_and_the_scan_looks_at_them_square(s
     captures = {c["capture_id"]: c for c in messages(small_run, "sim/captures")}
     scans = [c for cid, c in captures.items() if cid.startswith("scan")]
     assert scans and all({s["sensor"] for s in c["sensors"]} >= {"d415"} for c in scans)
-    assert messages(small_run, "mapper/dense")  # the inspection cloud grew
+    dense = messages(small_run, "mapper/dense")
+    assert dense  # the inspection cloud grew ...
+    scan_start = next(m["header"]["stamp_ns"] for m in messages(small_run, "sequencer/stage")
+                      if m["stage"] == "scan" and m["command"] == "start")
+    assert all(d["header"].stamp_ns >= scan_start for d in dense)  # ... from stage 3's frames only (dense_from_stage)
 
 
 def test_the_geometry_stage_measures_the_scanned_faces(small_run):

@@ -7,7 +7,11 @@ The paper's multi-resolution reconstruction (Sec. I, III):
 - the *fine* occupancy grid of a target volume (``fine``, 1-2 cm: what stage 2's next-best-view
   planner reconstructs), from the frames that see it;
 - the *dense* inspection cloud (``dense_voxel_m``, a few mm: stage 3's and the detectors' model),
-  from the D415 frames inside the target volume, published as the points each capture adds.
+  from the D415 frames inside the target volume, published as the points each capture adds; with
+  ``dense_from_stage`` only from that stage of the sequencer on: the first frame to reach a cell
+  gives its point, and stage 2's frames from 0.8 m (stereo error ~ z², 2.8 times that of stage 3's
+  0.48 m) would otherwise hold the cells that stage 3 then sees better (seed 7: the corner angle
+  -0.108 -> -0.047 deg).
 
 Frames are integrated from the sensor pose the robot believes (``runtime.bundles`` joins each
 capture), through the published calibration. The robot's own body, at the joint readings the
@@ -29,6 +33,7 @@ from runtime.node import Node, NodeConfig
 from schemas.capture import Capture, SensorFrame
 from schemas.header import Header
 from schemas.map import MapInfo, MapStats, voxel_cloud
+from schemas.planning import Stage, StageCommand
 from schemas.sensors import PointCloud
 from schemas.site import Box
 
@@ -51,8 +56,11 @@ class Mapper(Node):
         carve_robot: bool = Field(True, description="mark the robot's own volume free at each capture")
         carve_margin_m: float = Field(0.03, ge=0)
         edge_filter: bool = Field(True, description="drop depth pixels at depth steps (flying pixels) first")
+        dense_from_stage: Stage | None = Field(None, description="the dense cloud takes frames from this stage's start "
+                                             "on (input ``stage`` wired); none: from the first frame")
 
-    inputs = {"capture": Capture}
+    inputs = {"capture": Capture, "stage": StageCommand}
+    optional_inputs = frozenset({"stage"})  # wired: the sequencer's stages, for dense_from_stage
     outputs = {"info": MapInfo, "updates": PointCloud, "occupied": PointCloud, "stats": MapStats,
                "fine_info": MapInfo, "fine_updates": PointCloud, "fine_stats": MapStats, "dense": PointCloud}
 
@@ -85,6 +93,10 @@ class Mapper(Node):
                                  f"cells: more than {8 * MAX_DENSE_BYTES:.3g}; take a coarser spacing or a smaller box")
             # one bit per cell: has the dense cloud a point there yet (a sorted set re-sorts millions per frame)
             self.dense_seen = np.zeros((self.dense_spec.size + 7) // 8, np.uint8)
+        self.dense_on = c.dense_from_stage is None
+        if not self.dense_on and not self.mission.node(self.name).sources("stage"):
+            raise ValueError(f"mapper: dense_from_stage '{c.dense_from_stage}' needs its input 'stage' wired "
+                             "(e.g. stage: sequencer/stage)")
         self.n_updates = {"coarse": 0, "fine": 0}
         self.publish("info", info_of("coarse", self.coarse))
         if self.fine is not None:
@@ -102,6 +114,11 @@ class Mapper(Node):
             cells.append(self.coarse.spec.flat_of_points(base.points(q)))
         return np.unique(np.concatenate(cells))
 
+    def on_stage(self, cmd: StageCommand) -> None:
+        if cmd.command == "start" and cmd.stage == self.config.dense_from_stage and not self.dense_on:
+            self.dense_on = True
+            self.log(f"dense cloud from the '{cmd.stage}' stage on")
+
     def on_capture(self, cap: Capture) -> None:
         robot = self.body.points(np.array(cap.joints)) if (self.body is not None and cap.joints) else None
         for name in sorted(cap.frames):
@@ -110,7 +127,7 @@ class Mapper(Node):
                 continue
             camera = self._camera(frame)
             depth = frame.depth_array()
-            if self.fine is not None and name == "d415":  # first: a planner acts on the stats that follow
+            if self.fine is not None and name == "d415" and self.dense_on:  # first: a planner acts on the stats that follow
                 self._dense(camera, depth, frame)
             if name in self.config.sensors:
                 self._integrate("coarse", self.coarse, camera, depth, frame, robot, cap.capture_id)
