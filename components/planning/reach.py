@@ -2,8 +2,11 @@
 
 An IK solution for the sensor frame (any roll about its optical axis when ``free_roll``), free of
 self-collisions and of the site's declared obstacles; when a map replica is given, also free of
-its occupied voxels (and of unknown ones with ``avoid_unknown``). The arm controller checks again,
-the path included: this is what lets a planner rank only views it can have.
+its occupied voxels (and of unknown ones with ``avoid_unknown``) and keeping the clearance from
+them that the arm controller asks of a goal (``MapCollision.too_close``: without it, a view the
+planner took for free was refused by the arm and skipped, where backing off or tilting would have
+taken it: seed 7's close scan lost the wall above a box). The arm checks again, the path
+included: this is what lets a planner rank only views it can have.
 """
 from __future__ import annotations
 
@@ -15,6 +18,7 @@ from components.arm.kinematics import Kinematics
 from components.arm.map_collision import MapCollision
 
 ROLLS = np.radians([0, 90, -90, 180])
+NOTHING = np.zeros(0, np.int64)  # no voxel excused: the arm excuses only those it is in now
 
 
 class Reachability:
@@ -34,7 +38,8 @@ class Reachability:
                               max_iterations=80)
             if not res.ok or self.collisions.in_collision(res.q):
                 continue
-            if self.map is not None and self.map.blocked(res.q, avoid_unknown) is not None:
+            if self.map is not None and (self.map.blocked(res.q, avoid_unknown) is not None
+                                         or self.map.too_close(res.q, NOTHING) is not None):
                 continue
             return res.q
         return None
