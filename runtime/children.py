@@ -198,10 +198,19 @@ class Children:
         return c.incarnation
 
     def coming_back(self, name: str) -> bool:
-        """A node that failed and is being restarted (backing off, or starting up again)."""
+        """A node that failed and is being restarted (backing off, or starting up again), or that
+        has just exited with restarts left and is not yet taken note of: in lockstep the world
+        waits for it (the clock ran a short mission to its end in that gap on a loaded machine)."""
         c = self.children.get(name)
-        return c is not None and c.spec is not None and (c.restart_at is not None or
-                                                         (c.incarnation > 0 and c.proc is not None and not c.ready))
+        if c is None or c.spec is None:
+            return False
+        if c.restart_at is not None:
+            return True
+        if c.proc is None:
+            return False
+        if c.proc.poll() is not None:
+            return c.spec.restart.policy == "on-failure" and c.restarts < c.spec.restart.max_restarts
+        return c.incarnation > 0 and not c.ready
 
     # --- keeping them alive ----------------------------------------------------------------
     def check(self) -> None:
@@ -269,15 +278,15 @@ class Children:
         time.sleep(0.05)
         self.process_events()
         err = self.error_of(c)
-        c.proc = None
         policy = c.spec.restart
         if policy.policy == "on-failure" and c.restarts < policy.max_restarts:
             c.restarts += 1
             delay = policy.backoff_s * (2 ** (c.restarts - 1))
-            c.restart_at = time.monotonic() + delay
-            c.state = "restarting"
+            c.restart_at = time.monotonic() + delay  # before the process goes: coming_back stays true
+            c.state, c.proc = "restarting", None
             self.console.warn(f"node {c.name!r} failed (code {code}): {err}; restarting in {delay:g} s")
             return
+        c.proc = None
         extra = f" after {c.restarts} restart(s)" if c.restarts else ""
         self.failure = f"node {c.name!r} failed{extra} (exit code {code}): {err}"
         self.announce(c.name, "aborted", detail=err, exit_code=code, incarnation=c.incarnation)

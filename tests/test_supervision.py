@@ -267,6 +267,33 @@ def test_many_nodes_starting_together_on_few_cores_count_as_computing(monkeypatc
     assert not kids._any_busy(names, sampled, 30.0)
 
 
+def test_a_node_that_just_died_with_restarts_left_is_coming_back_until_the_supervisor_decides():
+    """In lockstep the world waits for a node coming back; a node whose process has exited but
+    which the supervisor has not yet taken note of may come back too (the clock must not run on
+    without it); one without restarts left, or stopped cleanly and noted, is not coming back."""
+    import subprocess
+    import sys
+    from types import SimpleNamespace
+
+    from runtime import children as ch
+    from schemas.mission import RestartPolicy
+
+    dead = subprocess.Popen([sys.executable, "-c", "raise SystemExit(3)"])
+    dead.wait()
+    kids = ch.Children.__new__(ch.Children)
+    spec = SimpleNamespace(restart=RestartPolicy(policy="on-failure", max_restarts=2, backoff_s=0.1))
+    c = SimpleNamespace(name="n", spec=spec, proc=dead, restart_at=None, restarts=0, incarnation=0, ready=True,
+                        state="running")
+    kids.children = {"n": c}
+    assert kids.alive("n") is None and kids.coming_back("n")  # exited, not yet noted: it may come back
+    c.restarts = 2
+    assert not kids.coming_back("n")  # no restarts left: it will not
+    c.restarts, c.proc, c.restart_at = 1, None, 1e18
+    assert kids.coming_back("n")  # noted, backing off
+    c.restart_at = None
+    assert not kids.coming_back("n")  # gone for good
+
+
 def test_corrupt_and_missing_recordings_are_reported(tmp_path):
     garbage = tmp_path / "g.mcap"
     garbage.write_bytes(b"\x89MCAP0\r\n" + os.urandom(500))
