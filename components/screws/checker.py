@@ -76,13 +76,16 @@ class ScrewChecker(StagePlanner):
         self.patches = [p for p in msg.patches if p.id in chosen] or list(msg.patches)
         self.all_patches = list(msg.patches)
 
-    def _wall_at(self, p: np.ndarray) -> Patch | None:
-        """The chosen patch (or, without a segmenter, the drawn surface) whose plane is nearest."""
+    def _known_patches(self) -> list[Patch]:
+        """The chosen patches, or without a segmenter the drawn surfaces."""
         if not self.patches:
             self.patches = Patch.of_site(self.mission.site)
-        if not self.patches:
-            return None
-        return min(self.patches, key=lambda pa: abs(float(np.dot(pa.normal, p) + pa.d)))
+        return self.patches
+
+    def _wall_at(self, p: np.ndarray) -> Patch | None:
+        """The known patch whose plane is nearest."""
+        walls = self._known_patches()
+        return min(walls, key=lambda pa: abs(float(np.dot(pa.normal, p) + pa.d))) if walls else None
 
     def begin(self) -> ViewChoice | None:
         self._add(self.detections.accepted if self.detections else [])
@@ -149,8 +152,7 @@ class ScrewChecker(StagePlanner):
         self._publish_plan()
 
     def sight_surfaces(self) -> list[Patch]:
-        self._wall_at(np.zeros(3))  # the drawn surfaces stand in when there is no segmentation
-        return self.all_patches or self.patches
+        return self.all_patches or self._known_patches()
 
     def _judge(self, i: int) -> None:
         got = [self.readings.get((i, side)) for side in SIDES]
