@@ -49,6 +49,29 @@ def test_the_laser_flags_the_loose_and_recessed_screws_exactly(screws_run):
     assert summary["scan"]["state"] == summary["screws"]["state"] == "done"
 
 
+def test_a_screws_three_readings_are_taken_from_one_posture(screws_run):
+    """The board readings beside a head are taken with the arm's joints solved from the head's
+    posture: the calibration errors of the three readings are the same, and cancel in the
+    protrusion (from other postures they differed by up to 0.8 mm on the whole mission)."""
+    from scipy.spatial.transform import Rotation
+
+    truth = {m["capture_id"]: m for m in messages(screws_run, "sim/_truth/captures") if m["sensor"] == "lrf"}
+    normal = np.array([-1.0, 0.0, 0.0])  # leg B's
+    error = []  # how far the believed beam point is off the real one along the wall's normal
+    for r in messages(screws_run, "sim/lrf"):
+        if r["capture_id"].startswith("screws_") and r["distances_m"][0] > 0:
+            t = truth[r["capture_id"]]
+            d = r["distances_m"][0]
+            believed = np.array(r["origins_m"][0]) + d * np.array(r["directions"][0])
+            real = np.array(t["position_m"]) + d * Rotation.from_quat(t["orientation_xyzw"]).as_matrix()[:, 2]
+            error.append(1e3 * normal @ (believed - real))
+    views = messages(screws_run, "screw_check/plan")[-1]["views"]
+    assert len(error) == len(views) and [v["detail"].split()[-1] for v in views[:3]] == ["head", "left", "right"]
+    triplets = np.array(error).reshape(-1, 3)  # every view reached, in plan order (asserted above)
+    assert np.abs(triplets.std(axis=0)).max() > 0.05  # the errors differ from screw to screw ...
+    assert np.abs(triplets[:, 0] - triplets[:, 1:].mean(axis=1)).max() < 0.1  # ... not within one
+
+
 def test_replay_verify_reproduces_the_detector_and_the_check(screws_run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(screws_run, copy)

@@ -11,10 +11,13 @@ checked detections (``screws``, states and protrusions filled) and its plan of v
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pinocchio as pin
 from pydantic import Field
 
-from components.arm.kinematics import quat_xyzw
+from components.arm.kinematics import Kinematics, quat_xyzw
 from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
 from components.screws.laser import beam_point, protrusion_mm, state
@@ -25,6 +28,7 @@ from schemas.planning import Patch, SurfacePatches, View, ViewPlan
 from schemas.robot import MoveResult
 
 SIDES = ("head", "left", "right")
+OFFSETS = {"head": 0.0, "left": -1.0, "right": 1.0}  # x beside_m along the wall
 
 
 class ScrewChecker(StagePlanner):
@@ -59,6 +63,8 @@ class ScrewChecker(StagePlanner):
         self.plan: list[ViewChoice] = []
         self.record: list[View] = []
         self.readings: dict[tuple[str, str], np.ndarray] = {}
+        self.at_head: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the finder's pose and the joints there
+        self.kin = Kinematics()
         self.checked: list[ScrewDetection] = []
         self.lengths = (0.0, 0.0)
 
@@ -110,23 +116,31 @@ class ScrewChecker(StagePlanner):
             if wall is None:
                 self.log(f"{self.checked[i].id}: no wall to measure against", "warning")
                 continue
-            n, u = np.array(wall.normal), np.array(wall.axis_u)
-            for side, offset in zip(SIDES, (0.0, -c.beside_m, c.beside_m)):
-                target = head + offset * u
-                eye = target + c.standoff_m * n
-                view = ViewChoice(eye, look_at(eye, target), ["lrf"], c.frame, f"{self.checked[i].id} {side}",
-                                  {"screw": i, "side": side, "index": len(self.record), "option": 0,
-                                   "target": target, "normal": n, "u": u}, free_roll=True)
-                self.plan.append(view)
-                self.record.append(View(id=f"screws_{len(self.record):03d}", frame=c.frame,
-                                        position_m=tuple(eye.tolist()), orientation_xyzw=quat_xyzw(view.rotation),
-                                        status="planned", detail=view.label))
+            self.plan += self._views(i, wall, SIDES)
         self.log(f"{len(new)} screws to check ({len(self.checked)} in all), {len(self.plan)} laser views to go")
         self._publish_plan()
 
+    def _views(self, i: int, wall: Patch, sides: tuple[str, ...]) -> list[ViewChoice]:
+        """The beam square onto each of ``sides`` of screw ``i`` (its head, or ``OFFSETS`` beside it)."""
+        c = self.config
+        head = np.array(self.checked[i].position_m)
+        n, u = np.array(wall.normal), np.array(wall.axis_u)
+        views = []
+        for side in sides:
+            target = head + OFFSETS[side] * c.beside_m * u
+            eye = target + c.standoff_m * n
+            view = ViewChoice(eye, look_at(eye, target), ["lrf"], c.frame, f"{self.checked[i].id} {side}",
+                              {"screw": i, "side": side, "index": len(self.record), "option": 0,
+                               "target": target, "normal": n, "u": u}, free_roll=True)
+            views.append(view)
+            self.record.append(View(id=f"screws_{len(self.record):03d}", frame=c.frame,
+                                    position_m=tuple(eye.tolist()), orientation_xyzw=quat_xyzw(view.rotation),
+                                    status="planned", detail=view.label))
+        return views
+
     def next_view(self) -> ViewChoice | None:
         if self.plan:
-            return self.plan.pop(0)
+            return self._beside_the_head(self.plan.pop(0))
         self.stop_reason = f"{sum(s.state != 'unknown' for s in self.checked)} of {len(self.checked)} screws checked"
         return None
 
@@ -138,8 +152,24 @@ class ScrewChecker(StagePlanner):
             self.record[view.extra["index"]].detail = "no laser return"
         else:
             self.readings[(view.extra["screw"], view.extra["side"])] = point
+            if view.extra["side"] == "head" and frame.frame_id == self.config.frame and cap.joints:
+                self.at_head[view.extra["screw"]] = (np.array(frame.pose), np.array(cap.joints))
             self._judge(view.extra["screw"])
         self._publish_plan()
+
+    def _beside_the_head(self, view: ViewChoice) -> ViewChoice:
+        """A board reading of a screw whose head was read: the beam moved along the wall from where
+        it was on the head, the arm's joints solved from the head's (the same posture, all but a
+        centimetre or two: a reading from another posture differs by its calibration errors, up to
+        0.8 mm on seed 7, more than the noise). Otherwise, or if that fails, the view as planned."""
+        at = self.at_head.get(view.extra["screw"])
+        if view.extra["side"] == "head" or view.extra["option"] or at is None:
+            return view
+        pose, joints = at
+        position = pose[:3, 3] + OFFSETS[view.extra["side"]] * self.config.beside_m * view.extra["u"]
+        res = self.kin.ik(pin.SE3(pose[:3, :3], position), self.config.frame, joints, rng=self.rng, restarts=0,
+                          max_iterations=80)
+        return replace(view, joints=res.q) if res.ok else view
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
         """Try the beam from the next of the ``alternatives`` (the same spot); skip when none is left."""
@@ -158,12 +188,15 @@ class ScrewChecker(StagePlanner):
         got = [self.readings.get((i, side)) for side in SIDES]
         if any(g is None for g in got):
             return
+        wall = self._wall_at(np.array(self.checked[i].position_m))
+        self._settle(i, protrusion_mm(got[0], got[1:], np.array(wall.normal)))
+
+    def _settle(self, i: int, p: float) -> None:
         s = self.checked[i]
-        wall = self._wall_at(np.array(s.position_m))
-        p = protrusion_mm(got[0], got[1:], np.array(wall.normal))
+        head = self.readings[(i, "head")]
         self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
                                                                                   self.config.recessed_mm),
-                                               "laser_head_m": tuple(float(v) for v in got[0])})
+                                               "laser_head_m": tuple(float(v) for v in head)})
         self.log(f"{s.id}: {p:+.2f} mm -> {self.checked[i].state}")
         self.publish("screws", ScrewDetections(header=Header(stamp_ns=self.now(), frame_id="world"),
                                                screws=self.checked, frames=self.detections.frames,
