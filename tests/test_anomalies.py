@@ -30,7 +30,7 @@ HARSH = Light((-0.02, 2.79, 2.42), 0.9, 0.35, 6400.0)
 
 
 def _sweep(spec: SceneSpec, face: NominalSurface, centres: list[tuple[float, float]], lights=None, seed: int = 7,
-           config: PipelineConfig = PipelineConfig()):
+           config: PipelineConfig = PipelineConfig(), tilt_deg: float = 0.0):
     scene = generate(spec, seed)
     caster = Raycaster(scene.meshes)
     rng = np.random.default_rng(5)
@@ -38,6 +38,14 @@ def _sweep(spec: SceneSpec, face: NominalSurface, centres: list[tuple[float, flo
     pipe = AnomalyPipeline(config, [(face.id, Patch.of_nominal(0, face))])
     for k, (s, t) in enumerate(centres):
         pos, R = look_at_face(face, s, t, 0.38)
+        if tilt_deg:  # looking down at the same spot from above
+            target = pos + 0.38 * R[:, 2]
+            a = np.radians(tilt_deg)
+            x = R[:, 0]
+            K_ = np.array([[0, -x[2], x[1]], [x[2], 0, -x[0]], [-x[1], x[0], 0]])
+            turn = np.eye(3) + np.sin(a) * K_ + (1 - np.cos(a)) * K_ @ K_
+            R = turn @ R
+            pos = target - 0.38 * R[:, 2]
         light = None if lights is None else lights[k % len(lights)]
         rgb, depth, _ = render_d415(scene, caster, unit, pos, R, rng, light)
         pose = np.eye(4)
@@ -73,6 +81,15 @@ def test_stain_and_crack_are_found_with_their_masks_areas_and_kinds(leg_b):
     grid, mask = result.grids[0], result.mask(0)
     assert mask.shape == (grid.height_px, grid.width_px) and grid.mm_per_px == 1.0
     assert set(np.unique(mask)) == {0} | {a.label for a in result.anomalies}
+
+
+def test_a_stain_seen_from_above_at_35_degrees_keeps_its_area():
+    """A pixel's footprint on the wall grows as 1 / cos(incidence): views tilted 35 deg (a low row
+    looked at from above) measure the stain's true area, not 18 % less."""
+    scene, result, faces = _sweep(SceneSpec(room={"obstacles": 0}), WALL_B, LEG_B_LOW, tilt_deg=35.0)
+    r = compare(result, scene.ground_truth, faces)
+    stain = next(a for a in r["anomalies"] if a["truth"] == "discoloration_00")
+    assert stain["iou"] >= 0.85 and abs(stain["area_error"]) <= 0.1, stain
 
 
 def test_a_wall_without_anomalies_gives_none(leg_b):

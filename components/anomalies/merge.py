@@ -89,7 +89,10 @@ class SurfaceVotes:
         judging = judged.ravel()[pixel] > 0
         normals = facing(depth, K, world_from_camera, pixel)
         z = depth.ravel()[pixel]
-        pixel_mm2 = cover * pixel_area_mm2(z, K[0, 0], K[1, 1])
+        square_mm2 = cover * pixel_area_mm2(z, K[0, 0], K[1, 1])
+        rays = points - world_from_camera[:3, 3]
+        rays /= np.maximum(np.linalg.norm(rays, axis=1, keepdims=True), 1e-9)
+        off_axis = rays @ world_from_camera[:3, 2]  # cos of the ray's angle to the optical axis
         self.frames += 1
         for k, surface in enumerate(self.surfaces):
             idx, cell = surface.cells(points, self.assign_m)
@@ -97,6 +100,11 @@ class SurfaceVotes:
             idx, cell = idx[keep], cell[keep]
             if len(idx) < 3:
                 continue
+            # a pixel's footprint on the surface: (z/fx)(z/fy) on a plane square to the optical axis,
+            # x cos(off axis) / cos(incidence) on this one (a view tilted 25 deg saw 10 % less area)
+            incidence = np.maximum(np.abs(rays[idx] @ surface.normal), 0.3)
+            pixel_mm2 = np.zeros(len(pixel))
+            pixel_mm2[idx] = square_mm2[idx] * off_axis[idx] / incidence
             on = flagged[idx]
             # a cell is flagged by this frame when most of its pixels there are (a thin crack's
             # edge pixels, a cell partly on it, do not widen it)
@@ -206,8 +214,8 @@ class SurfaceVotes:
         """An anomaly's cells and area (mm², from the depth and intrinsics of the frames' pixels),
         blended: each cell near it is the frames' vote, each frame weighted by how near its optical
         axis it saw the cell (``feather_m``: near a frame's edge an anomaly is cut and its outline
-        least sure), and its area the same weighting of the frames' flagged wall area there. The
-        plain vote only said where to look."""
+        least sure), and its area the same weighting, and the frames' light, of their flagged wall
+        area there. The plain vote only said where to look."""
         rows, cols = np.nonzero(near)
         r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
         h, w = r1 - r0, c1 - c0
@@ -215,7 +223,7 @@ class SurfaceVotes:
         frames = [f for f in self.footprints[k] if np.isin(near_cells, f.flagged).any() or f.sees(rows.mean(), cols.mean())]
         if not frames:
             return voted, float(voted.sum()) * (surface.px_m * 1000) ** 2, 0
-        yes, total, area = np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w))
+        yes, total, area, area_weight = np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w))
         rr, cc = np.mgrid[r0:r1, c0:c1]
         reach = self.feather_m / surface.px_m
         for f in frames:
@@ -229,14 +237,17 @@ class SurfaceVotes:
             said[fr[here] - r0, fc[here] - c0] = f.majority[here]
             mm2[fr[here] - r0, fc[here] - c0] = f.flagged_mm2[here]
             yes += weight * said
-            area += weight * mm2
+            # the area also by the frame's light: one in shadow misses part of a stain's extent
+            # (seed 7's discoloration_00: -12 % without, -7 % with it); the cells stay the vote's
+            area += weight * f.reliability * mm2
+            area_weight += weight * f.reliability
             total += weight
         local_near = near[r0:r1, c0:c1]
         judged = total > 0
         answer = judged & (yes >= self.vote * total) & local_near
         region = np.zeros(near.shape, bool)
         region[r0:r1, c0:c1] = answer
-        cell_area = np.where(judged, area / np.maximum(total, 1e-9), 0.0)
+        cell_area = np.where(judged, area / np.maximum(area_weight, 1e-9), 0.0)
         flagging = sum(np.isin(near_cells, f.flagged).any() for f in frames)
         return region, float(cell_area[local_near].sum()), int(flagging)
 
