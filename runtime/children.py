@@ -30,9 +30,13 @@ class Abort(Exception):
         self.message = message
 
 
+BUSY_SHARE = 0.1  # of a core: a node waiting forever uses none; one computing on a saturated machine
+# (15 nodes and a test run on 2 cores) may get little more than this, and a quarter killed such a one
+
+
 def _computed(before: float | None, now: float | None, window_s: float) -> bool:
-    """The process used at least a quarter of a core over the window: busy, not hung."""
-    return before is not None and now is not None and now - before >= 0.25 * window_s
+    """The process used at least ``BUSY_SHARE`` of a core over the window: busy, not hung."""
+    return before is not None and now is not None and now - before >= BUSY_SHARE * window_s
 
 
 def _cpu_seconds(c: Child) -> float | None:
@@ -253,7 +257,7 @@ class Children:
             self._on_failure(c, code)
 
     def _any_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
-        """The pending nodes together used a quarter of a core over the window: the start is slow,
+        """The pending nodes together used ``BUSY_SHARE`` of a core over the window: the start is slow,
         not stuck (a stuck one is named once the busy ones are done). Together, because fifteen
         nodes importing at once on two cores get an eighth of a core each."""
         used = 0.0
@@ -266,7 +270,7 @@ class Children:
     def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
         """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a
         normal estimate on millions of points, say); such a node is using the CPU, a hung one
-        (deadlocked, waiting forever) is not. Busy: it used at least a quarter of a core over the
+        (deadlocked, waiting forever) is not. Busy: it used at least ``BUSY_SHARE`` of a core over the
         last half of the timeout."""
         if not _computed(c.cpu_s, cpu, timeout / 2):
             return False

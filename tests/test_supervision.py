@@ -42,7 +42,8 @@ def _mission(policy: str, only: bool) -> str:
 
 
 def test_on_failure_restarts_and_the_mission_completes(tmp_path):
-    proc, out = run_mission(tmp_path, _mission("on-failure", True))
+    # long enough in sim time for the new incarnation to come up and publish on a loaded machine
+    proc, out = run_mission(tmp_path, _mission("on-failure", True).replace("duration_s: 3", "duration_s: 10"))
     assert proc.returncode == 0, proc.stderr
     assert "node 'crasher' failed (code 1): ValueError: deliberate failure on input 3" in " ".join(proc.stderr.split())
     states = [(m["node"], m["state"]) for m in messages(out, "_lifecycle/runtime")]
@@ -265,6 +266,16 @@ def test_many_nodes_starting_together_on_few_cores_count_as_computing(monkeypatc
     assert kids._any_busy(names, sampled, 30.0)
     monkeypatch.setattr(ch, "_cpu_seconds", lambda c: 10.01)
     assert not kids._any_busy(names, sampled, 30.0)
+
+
+def test_a_node_starved_of_cpu_on_a_saturated_machine_is_computing_and_a_waiting_one_is_not():
+    """The registrar, in a long native call on 2 cores shared with 15 nodes and a test run, got a
+    sixth of a core and was killed as hung (the bar was a quarter); one waiting forever uses none."""
+    from runtime import children as ch
+
+    assert ch._computed(100.0, 100.0 + 15.0 / 6, 15.0)  # a sixth of a core over 15 s
+    assert not ch._computed(100.0, 100.02, 15.0)  # waiting: a few timer wake-ups
+    assert not ch._computed(None, 100.0, 15.0)  # not sampled
 
 
 def test_a_node_that_just_died_with_restarts_left_is_coming_back_until_the_supervisor_decides():
