@@ -103,8 +103,7 @@ class SurfaceVotes:
             # a pixel's footprint on the surface: (z/fx)(z/fy) on a plane square to the optical axis,
             # x cos(off axis) / cos(incidence) on this one (a view tilted 25 deg saw 10 % less area)
             incidence = np.maximum(np.abs(rays[idx] @ surface.normal), 0.3)
-            pixel_mm2 = np.zeros(len(pixel))
-            pixel_mm2[idx] = square_mm2[idx] * off_axis[idx] / incidence
+            footprint_mm2 = square_mm2[idx] * off_axis[idx] / incidence
             on = flagged[idx]
             # a cell is flagged by this frame when most of its pixels there are (a thin crack's
             # edge pixels, a cell partly on it, do not widen it)
@@ -124,7 +123,7 @@ class SurfaceVotes:
             hull = cv2.convexHull(np.stack([cols, rows], 1).astype(np.int32))  # what it could judge
             centre = self._centre(surface, world_from_camera)
             partly = cover[idx] > 0
-            area_in = np.bincount(cell[partly], weights=pixel_mm2[idx][partly], minlength=size)
+            area_in = np.bincount(cell[partly], weights=footprint_mm2[partly], minlength=size)
             cells = np.flatnonzero(flagged_in | (area_in > 0))
             self.footprints[k].append(Footprint(hull, centre, cells, area_in[cells], hit[cells], float(reliability)))
 

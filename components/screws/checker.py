@@ -116,17 +116,17 @@ class ScrewChecker(StagePlanner):
             if wall is None:
                 self.log(f"{self.checked[i].id}: no wall to measure against", "warning")
                 continue
-            self.plan += self._views(i, wall, SIDES)
+            self.plan += self._views(i, wall)
         self.log(f"{len(new)} screws to check ({len(self.checked)} in all), {len(self.plan)} laser views to go")
         self._publish_plan()
 
-    def _views(self, i: int, wall: Patch, sides: tuple[str, ...]) -> list[ViewChoice]:
-        """The beam square onto each of ``sides`` of screw ``i`` (its head, or ``OFFSETS`` beside it)."""
+    def _views(self, i: int, wall: Patch) -> list[ViewChoice]:
+        """The beam square onto screw ``i``'s head and ``OFFSETS`` beside it."""
         c = self.config
         head = np.array(self.checked[i].position_m)
         n, u = np.array(wall.normal), np.array(wall.axis_u)
         views = []
-        for side in sides:
+        for side in SIDES:
             target = head + OFFSETS[side] * c.beside_m * u
             eye = target + c.standoff_m * n
             view = ViewChoice(eye, look_at(eye, target), ["lrf"], c.frame, f"{self.checked[i].id} {side}",
@@ -188,15 +188,12 @@ class ScrewChecker(StagePlanner):
         got = [self.readings.get((i, side)) for side in SIDES]
         if any(g is None for g in got):
             return
-        wall = self._wall_at(np.array(self.checked[i].position_m))
-        self._settle(i, protrusion_mm(got[0], got[1:], np.array(wall.normal)))
-
-    def _settle(self, i: int, p: float) -> None:
         s = self.checked[i]
-        head = self.readings[(i, "head")]
+        wall = self._wall_at(np.array(s.position_m))
+        p = protrusion_mm(got[0], got[1:], np.array(wall.normal))
         self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
                                                                                   self.config.recessed_mm),
-                                               "laser_head_m": tuple(float(v) for v in head)})
+                                               "laser_head_m": tuple(float(v) for v in got[0])})
         self.log(f"{s.id}: {p:+.2f} mm -> {self.checked[i].state}")
         self.publish("screws", ScrewDetections(header=Header(stamp_ns=self.now(), frame_id="world"),
                                                screws=self.checked, frames=self.detections.frames,
