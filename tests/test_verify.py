@@ -66,6 +66,7 @@ def test_verify_services_and_restarts(tmp_path):
     proc, out = run_mission(tmp_path, """
 name: services
 duration_s: 2
+clock: {lockstep: true}  # the restart is part of the run, however long the machine takes to start a process
 nodes:
   - name: counter
     component: components.demo.nodes:Counter
