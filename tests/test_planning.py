@@ -212,6 +212,36 @@ def test_gap_views_look_past_an_obstacle_the_map_knows():
     assert none == []  # nothing reachable: nothing planned
 
 
+def test_a_tile_behind_a_box_is_seen_by_views_aimed_at_its_quarters_from_beside_the_box():
+    """The lowest tile's square view would put the camera in the box in front of it: its four
+    quarters (clipped to the patch) are aimed at from wherever they are seen past the box, by views
+    the arm can take (here: any eye 10 cm clear of the box)."""
+    from components.scanning.gaps import plan_gap_views, sees, tile_gaps
+    from components.scanning.viewpoints import footprint
+
+    patch = _wall_patch()
+    grid = OccupancyGrid(GridSpec.from_bounds((1.5, 0.0, 0.0), (4.0, 2.0, 2.2), 0.05))
+    lo, hi = np.array([2.3, 1.1, 0.0]), np.array([2.75, 1.45, 0.5])
+    box = grid.spec.flat_of_points(np.stack(np.meshgrid(*(np.arange(a, b, 0.02) for a, b in zip(lo, hi)),
+                                                        indexing="ij"), -1).reshape(-1, 3))
+    grid.update(np.unique(box), np.zeros(0, np.int64))
+    state = grid.state()
+    spot = np.array([2.5, 1.6, 0.2])
+    gaps = tile_gaps(patch, spot, footprint(0.5, 69.4, 42.5), 0.03)
+    assert len(gaps) == 4
+    points = np.vstack([g.points for g in gaps])
+    assert points[:, 2].min() >= 0.02 and np.ptp(points[:, 0]) > 0.6  # on the patch, the tile's width
+    clear = lambda eye, R: None if np.all((eye > lo - 0.1) & (eye < hi + 0.1)) else np.zeros(7)  # noqa: E731
+    assert clear(spot + 0.5 * np.array(patch.normal), None) is None  # the square view is in the box
+    views = plan_gap_views(gaps, grid.spec, state, clear, max_views=4, distances_m=[0.5], tilts_deg=[20, 35, 50],
+                           azimuths=8, half_angle_deg=19, range_m=(0.3, 1.1))
+    assert 1 <= len(views) <= 4 and all(clear(v.position, None) is not None for v in views)
+    seen = np.zeros(len(points), bool)
+    for v in views:
+        seen |= sees(v.position, v.position + v.rotation[:, 2], points, grid.spec, state, 19, (0.3, 1.1))
+    assert seen.mean() > 0.9, seen.mean()
+
+
 def test_tour_is_optimal_on_small_sets_and_beats_greedy_on_large_ones():
     rng = np.random.default_rng(4)
     start = np.zeros(3)
@@ -372,3 +402,30 @@ def test_an_oblique_view_behind_the_other_wall_of_a_corner_is_blocked_and_the_ot
         assert blocking_surface(oblique_eye(middle, n, u, 0.5, yaw, 0.0), middle, walls) is None
     # a view from behind wall_a itself (the wrong side) is blocked by wall_a
     assert blocking_surface(middle - 0.35 * n, middle + 0.02 * n, walls).id == 0
+
+
+def test_a_scan_view_whose_way_collides_is_tried_once_more_after_the_others():
+    """The arm accepted the goal but not the way there (from the posture it was in): the view goes
+    to the end of the scan, once; a second refusal, or a goal that itself collides, skips it."""
+    from components.planning.stage import ViewChoice
+    from components.scanning.node import Scanner
+    from schemas.robot import MoveResult
+
+    scanner = Scanner.__new__(Scanner)  # the planner's bookkeeping only: no bus
+    scanner.stage, scanner.lengths, scanner.published = "scan", (0.0, 0.0), []
+    scanner.publish = lambda output, msg: scanner.published.append(msg)
+    views = [ViewChoice(np.array([0.0, 0.1 * i, 1.0]), np.eye(3), ["d415"], "d415_optical", f"v{i}",
+                        {"patch": 0, "index": i}) for i in range(3)]
+    scanner.record = [scanner._view(i, v, "planned") for i, v in enumerate(views)]
+    scanner.plan = list(views[1:])
+    path = MoveResult(goal_id="g", status="in_collision", detail="path collides at t=0.30 s with the map: x")
+    goal = MoveResult(goal_id="g", status="in_collision", detail="goal posture collides with the map: x")
+
+    scanner.view_failed(views[0], path)
+    assert [v.label for v in scanner.plan] == ["v1", "v2", "v0"] and scanner.record[0].status == "planned"
+    assert "retried after the others" in scanner.record[0].detail
+    scanner.view_failed(scanner.plan[-1], path)
+    assert len(scanner.plan) == 3 and scanner.record[0].status == "skipped"
+    scanner.view_failed(views[1], goal)
+    assert len(scanner.plan) == 3 and scanner.record[1].status == "skipped"
+    assert scanner.published[-1].views[0].status == "skipped"

@@ -131,6 +131,27 @@ class PatchCoverage:
         return out
 
 
+def tile_gaps(patch: Patch, spot: np.ndarray, size_m: tuple[float, float], cell_m: float,
+              min_cells: int = 3) -> list[Gap]:
+    """A tile's footprint (``size_m`` wide and high about ``spot``, on the patch) as four gaps, its
+    quarters, clipped to the patch: for a tile no view can take square, each quarter is aimed at
+    on its own, from wherever it is seen past what is in front of the tile."""
+    c, n, u, v = (np.array(x, float) for x in (patch.centroid_m, patch.normal, patch.axis_u, patch.axis_v))
+    a, b = float((spot - c) @ u), float((spot - c) @ v)
+    (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
+    w, h = size_m[0] / 2, size_m[1] / 2
+    out = []
+    for a_lo, a_hi in ((a - w, a), (a, a + w)):
+        for b_lo, b_hi in ((b - h, b), (b, b + h)):
+            us = np.arange(max(a_lo, u0) + cell_m / 2, min(a_hi, u1), cell_m)
+            vs = np.arange(max(b_lo, v0) + cell_m / 2, min(b_hi, v1), cell_m)
+            if len(us) * len(vs) < min_cells:
+                continue
+            A, B = (g.ravel() for g in np.meshgrid(us, vs))
+            out.append(Gap(patch.id, c + A[:, None] * u + B[:, None] * v, n))
+    return out
+
+
 def visible_from(eye: np.ndarray, points: np.ndarray, spec: GridSpec, state: np.ndarray,
                  clearance_m: float = 0.08) -> np.ndarray:
     """(n,) bool: the line of sight from ``eye`` to each point crosses no occupied voxel (its last

@@ -23,8 +23,8 @@ from components.arm.map_collision import MapCollision
 from components.planning.reach import Reachability
 from components.planning.stage import StageConfig, StagePlanner, ViewChoice
 from components.planning.tour import order
-from components.scanning.gaps import PatchCoverage, plan_gap_views
-from components.scanning.viewpoints import covered_fraction, viewpoints
+from components.scanning.gaps import PatchCoverage, plan_gap_views, tile_gaps
+from components.scanning.viewpoints import covered_fraction, footprint, viewpoints
 from schemas.map import MapInfo
 from schemas.planning import SurfacePatches, View, ViewPlan
 from schemas.robot import MoveResult
@@ -56,6 +56,9 @@ class Scanner(StagePlanner):
         gap_distances_m: list[float] = Field([0.5, 0.7, 0.9])
         gap_tilts_deg: list[float] = Field([0.0, 20.0, 35.0, 50.0, 65.0], description="off the patch's normal")
         gap_azimuths: int = Field(8, ge=1)
+        aim_tilts_deg: list[float] = Field([20.0, 35.0, 50.0], description="a tile no view takes: its quarters "
+                                           "looked at from these angles off the normal, on a ring ([]: skip the tile)")
+        aim_ik_tries: int = Field(16, ge=1, description="... reachability checks for one tile")
 
     inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud}
     outputs = {**StagePlanner.outputs, "plan": ViewPlan}
@@ -150,18 +153,48 @@ class Scanner(StagePlanner):
                  f"measured {self.measured.fraction():.1%}, {len(found)} views aimed at them")
         if not found:
             return False
+        self._queue(found, f"round {self.gap_round}")
+        return True
+
+    def _queue(self, found: list, why: str, first: bool = False) -> None:
+        """Views aimed at gaps, in a short order from where the camera is, at the plan's end (or
+        ``first``: next)."""
+        c = self.config
         start = self.sensor_pose.get("d415", np.eye(4))[:3, 3]
         seq, _, _ = order(np.array([g.position for g in found]), start)
+        queued = []
         for k in seq:
             g = found[k]
             i = len(self.record)
             view = ViewChoice(g.position, g.rotation, list(c.sensors), c.frame,
-                              f"gap on patch {g.gap.patch}: {int(g.sees.sum())} cells (round {self.gap_round})",
+                              f"gap on patch {g.gap.patch}: {int(g.sees.sum())} cells ({why})",
                               {"patch": g.gap.patch, "index": i, "gap": True}, free_roll=True)
-            self.plan.append(view)
+            queued.append(view)
             self.record.append(self._view(i, view, "planned"))
+        self.plan = queued + self.plan if first else self.plan + queued
         self._publish_plan()
-        return True
+
+    def _aim_at_tile(self, view: ViewChoice) -> int:
+        """A tile no square, backed-off, tilted or turned view can take: its quarters aimed at from
+        wherever the map shows them past what is in front, at the scan's standoff (the gap rounds'
+        search; on seed 7 a box in front of wall_a's lowest tiles hid two screws, never detected:
+        the dense cloud had them from afar, so no gap round went back). The number queued."""
+        c = self.config
+        patch = next((p for p in (self.patches.patches if self.patches else []) if p.id == view.extra["patch"]), None)
+        if self.replica is None or patch is None or view.extra.get("gap") or not c.aim_tilts_deg:
+            return 0
+        spot = view.position + c.standoff_m * view.rotation[:, 2]
+        gaps = tile_gaps(patch, spot, footprint(c.standoff_m, *D415_FOV), c.gap_cell_m, c.gap_min_cells)
+        seed = np.array(self.last_joints) if self.last_joints else None
+        found = plan_gap_views(
+            gaps, self.replica.spec, self.replica.grid.state(),
+            lambda pos, R: self.reach.solve(c.frame, pos, R, seed=seed, free_roll=True),
+            max_views=len(gaps), distances_m=[c.standoff_m], tilts_deg=c.aim_tilts_deg,
+            azimuths=c.gap_azimuths, half_angle_deg=0.9 * D415_FOV[1] / 2, range_m=(0.3, 1.1),
+            max_ik_tries=c.aim_ik_tries)
+        if found:
+            self._queue(found, f"aimed at {view.label}", first=True)
+        return len(found)
 
     def _alternatives(self, view: ViewChoice):
         """(position, rotation, note): the view as planned, backed off, then tilted or turned about
@@ -193,7 +226,9 @@ class Scanner(StagePlanner):
                     self._mark(view, "planned", note)
                 return ViewChoice(position, rotation, view.sensors, view.frame, view.label,
                                   {**view.extra, "backoff": c.backoff_tries}, joints=q)
-        self._mark(view, "skipped", "no collision-free IK solution: square, backed off, tilted or turned")
+        aimed = self._aim_at_tile(view)
+        self._mark(view, "skipped", "no collision-free IK solution: square, backed off, tilted or turned"
+                   + (f"; its quarters aimed at by {aimed} views" if aimed else ""))
         return None
 
     def _mark(self, view: ViewChoice, status: str, detail: str) -> None:
@@ -205,7 +240,16 @@ class Scanner(StagePlanner):
         self._publish_plan()
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
-        self._mark(view, "skipped", f"{result.status}: {result.detail[:80]}")
+        """A view whose goal the arm accepted but whose way there collides is tried once more after
+        the others: from another posture the way differs (seed 7's close scan lost three views low
+        on wall_b, each coming round the corner from wall_a's, and a crack with them)."""
+        why = f"{result.status}: {result.detail[:80]}"
+        if result.status == "in_collision" and result.detail.startswith("path") and not view.extra.get("retried"):
+            self._mark(view, "planned", f"retried after the others ({why})")
+            self.plan.append(ViewChoice(view.position, view.rotation, view.sensors, view.frame, view.label,
+                                        {**view.extra, "retried": True}, view.free_roll))
+        else:
+            self._mark(view, "skipped", why)
         self._publish_plan()
 
     def status_extra(self) -> dict:
