@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from conftest import qam
@@ -70,3 +71,49 @@ def test_a_malformed_report_is_refused_with_its_name_and_the_field(tmp_path, tru
     assert str(bad) in proc.stderr and "surfaces" in proc.stderr and "Traceback" not in proc.stderr
     proc = qam("evaluate", str(tmp_path / "none.json"), str(truth_file), timeout=120)
     assert proc.returncode == 2 and "no such report" in proc.stderr
+
+
+def test_a_volumetric_defect_away_from_every_screw_is_counted_false(truth_file):
+    """The scene's faces have nothing sharp but the screw heads: a 3-D defect at a head is one of
+    them, one 10 cm away is false (named), none passes."""
+    from types import SimpleNamespace
+
+    from components.evaluate.table import Targets, volumetric_row
+    from schemas.inspection import InspectionReport, VolumetricDefect
+
+    truth = InspectionReport.model_validate_json(truth_file.read_text())
+    head = np.array(truth.screws[0].position_m)
+    at = VolumetricDefect(id="v_at", surface="wall_a", centroid_m=tuple(head + [0.0, -0.003, 0.002]), area_mm2=50,
+                          height_mm=3.1)
+    off = VolumetricDefect(id="v_off", surface="wall_a", centroid_m=tuple(head + [0.1, 0.0, 0.0]), area_mm2=12,
+                           height_mm=-2.3)
+    assert volumetric_row(SimpleNamespace(volumetric=[]), truth, Targets()).passed
+    assert volumetric_row(SimpleNamespace(volumetric=[at]), truth, Targets()).passed
+    row = volumetric_row(SimpleNamespace(volumetric=[at, off]), truth, Targets())
+    assert not row.passed and row.measured == "1" and row.error == "v_off"
+
+
+def test_a_laser_hit_on_a_not_flat_region_is_judged_against_the_truly_not_flat_surface(tmp_path):
+    """Zero on the scene's biggest bulge's crest, the distance to it from a point beside it, and
+    none where the face is flat for 6 cm around."""
+    from components.evaluate.registration import NotFlatTruth
+    from components.scene.generator import generate
+    from schemas.scene import SceneSpec
+
+    scene = generate(SceneSpec(), 5)
+    scene.export(tmp_path / "scene", observable_poses=0)
+    truth = scene.ground_truth
+    regions = NotFlatTruth(tmp_path, truth)
+    face, centroid, normal, threshold = regions.faces[0]
+    s, t = np.meshgrid(np.arange(0.0, face.length_m, 0.005), np.arange(0.0, face.height_m, 0.005))
+    points = face.point(s, t).reshape(-1, 3)
+    dev = np.abs((points - centroid) @ normal)
+    crest = points[np.argmax(dev)]
+    assert dev.max() > threshold and regions.distance_mm(crest) == 0.0
+    flat = dev < 0.3 * threshold
+    far = np.array([p for p in points[flat][::97] if regions.distance_mm(p) is None])
+    assert len(far)  # a flat stretch with nothing beyond the threshold within 6 cm
+    beyond = points[dev > threshold]
+    near = next(p for p in points[dev < threshold][::13] if 0.01 < np.linalg.norm(beyond - p, axis=1).min() < 0.03)
+    expected = 1e3 * np.linalg.norm(beyond - near, axis=1).min()
+    assert abs(regions.distance_mm(near) - expected) < 3.0, (regions.distance_mm(near), expected)

@@ -6,6 +6,9 @@
 - *Laser-hit error*: for each highlight view reached, the true laser hit at its capture (the sim's
   ``_truth/captures`` of the finders' capture there) against the true position of the defect
   it targeted (and against the registered position it aimed at: the arm's own pointing error).
+  A not-flat region has no point of truth: its hit is judged by how far it lands from the truly
+  not-flat surface (0 inside it; the face's exact displacement against the truth's plane). A hit on
+  a defect with no truth (a false detection) is not judged here: the detector's rows count those.
 
     python -m components.evaluate.registration RUN_DIR
 """
@@ -84,16 +87,56 @@ def evaluate(run_dir: Path, match_m: float = 0.05) -> dict:
                      "believed_error_mm": float(1e3 * np.linalg.norm(np.array(d.believed_m) - p)),
                      "std_mm": d.position_std_mm})
     lasers = []
+    regions = NotFlatTruth(run_dir, truth) if any(d.kind == "not_flat" for d in defects.defects) else None
     for h in laser_hits(run_dir):
         d = by_id.get(h["defect"])
         if d is None or h["point_m"] is None:
-            lasers.append({**h, "error_mm": None, "aim_error_mm": None})
+            lasers.append({**h, "error_mm": None, "aim_error_mm": None, "judged": d is not None})
             continue
         hit = np.array(h["point_m"])
-        true = matched.get(d.id, (None, None))[1]
-        lasers.append({**h, "kind": d.kind, "error_mm": None if true is None else float(1e3 * np.linalg.norm(hit - true)),
+        if d.kind == "not_flat":
+            error, judged = regions.distance_mm(hit), True
+        else:
+            true = matched.get(d.id, (None, None))[1]
+            error, judged = (None, False) if true is None else (float(1e3 * np.linalg.norm(hit - true)), True)
+        lasers.append({**h, "kind": d.kind, "error_mm": error, "judged": judged,
                        "aim_error_mm": float(1e3 * np.linalg.norm(hit - np.array(d.position_m)))})
     return {"defects": len(defects.defects), "matched": len(rows), "positions": rows, "laser": lasers}
+
+
+class NotFlatTruth:
+    """Where the inspected faces are truly not flat: beyond their threshold from the truth's own
+    plane fit (``scene.truth``), from the faces' exact displacement."""
+
+    def __init__(self, run_dir: Path, truth: InspectionReport):
+        from components.scene.generator import generate
+        from components.scene.truth import fit_plane
+        from schemas.scene import SceneSpec
+
+        scene = generate(SceneSpec.model_validate_json((Path(run_dir) / "scene" / "scene_spec.json").read_text()))
+        self.faces = []
+        for rep in truth.surfaces:
+            centroid, normal = fit_plane(scene.meshes.object(rep.id))
+            self.faces.append((scene.face(rep.id), centroid, normal, rep.flatness_threshold_mm / 1000))
+
+    def distance_mm(self, hit: np.ndarray, reach_m: float = 0.06, step_m: float = 0.002) -> float | None:
+        """From ``hit`` to the nearest truly not-flat point of the face it is on (0: on one);
+        None: none within ``reach_m``."""
+        face, centroid, normal, threshold = min(self.faces, key=lambda f: abs((hit - f[0].origin) @ f[0].normal))
+        rel = hit - face.origin
+        s0, t0 = rel @ face.e_s, rel @ face.e_t
+        s = np.arange(max(s0 - reach_m, 0.0), min(s0 + reach_m, face.length_m), step_m)
+        t = np.arange(max(t0 - reach_m, 0.0), min(t0 + reach_m, face.height_m), step_m)
+        if not len(s) or not len(t):
+            return None
+        points = face.point(*np.meshgrid(s, t)).reshape(-1, 3)
+        beyond = np.abs((points - centroid) @ normal) > threshold
+        if not beyond.any():
+            return None
+        here = face.point(np.array(s0), np.array(t0))
+        if abs((here - centroid) @ normal) > threshold:
+            return 0.0
+        return float(1e3 * np.linalg.norm(points[beyond] - hit, axis=1).min())
 
 
 def main() -> None:

@@ -137,6 +137,16 @@ def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets, 
     return out
 
 
+def volumetric_row(dets, truth: InspectionReport, t: Targets) -> Row:
+    """The 3-D defects (sharp depth changes) away from every screw head: the scene has nothing else
+    sharp on its faces (bulges and warps are smooth), so each is false."""
+    heads = np.array([s.position_m for s in truth.screws]).reshape(-1, 3)
+    false = [v.id for v in dets.volumetric
+             if not len(heads) or np.linalg.norm(heads - np.array(v.centroid_m), axis=1).min() > t.screw_match_m]
+    return Row("anomalies", "volumetric (3-D) away from a screw: false", "0", str(len(false)),
+               ", ".join(false) or "0", "0", not false)
+
+
 def compare_reports(report: InspectionReport, truth: InspectionReport, t: Targets = Targets()) -> list[Row]:
     return geometry_rows(report, truth, t) + anomaly_rows(report, truth, t) + \
         (screw_rows(report, truth, t) if report.screws or truth.screws else [])
@@ -162,6 +172,7 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
             res = compare(dets, truth, truth_faces(run_dir))
             rows += anomaly_rows(report, truth, t, {r["truth"]: r["iou"] for r in res["anomalies"]},
                                  {r["truth"] for r in res["anomalies"]})
+            rows.append(volumetric_row(dets, truth, t))
     seen = visible_screws(run_dir, truth) if report.screws or _recorded(run_dir, "qam.ScrewDetections") else set()
     if seen or report.screws:
         rows += screw_rows(report, truth, t, seen)
@@ -174,12 +185,16 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
             rows.append(Row("registration", f"{kind} world position (max / median)", "0",
                             f"{max(err):.2f} / {np.median(err):.2f} mm (believed {max(bel):.2f} / {np.median(bel):.2f})",
                             f"{max(err):.2f} mm", f"≤ {t.position_mm} mm", max(err) <= t.position_mm))
-        errors = [h["error_mm"] for h in r["laser"] if h["error_mm"] is not None]
-        if r["laser"]:
+        judged = [h for h in r["laser"] if h["judged"]]
+        errors = [h["error_mm"] for h in judged if h["error_mm"] is not None]
+        if judged:
+            unjudged = len(r["laser"]) - len(judged)
             rows.append(Row("registration", "laser hit on the true defect (max / median)", "0",
-                            f"{max(errors):.2f} / {np.median(errors):.2f} mm" if errors else "no hits",
+                            (f"{max(errors):.2f} / {np.median(errors):.2f} mm" if errors else "no hits")
+                            + (f", {len(judged) - len(errors)} off" if len(errors) < len(judged) else "")
+                            + (f" ({unjudged} false defects not judged)" if unjudged else ""),
                             f"{max(errors):.2f} mm" if errors else "–", f"≤ {t.laser_mm} mm",
-                            bool(errors) and len(errors) == len(r["laser"]) and max(errors) <= t.laser_mm))
+                            bool(errors) and len(errors) == len(judged) and max(errors) <= t.laser_mm))
     rows += coverage_rows(run_dir, truth, t)
     return rows
 
