@@ -172,6 +172,25 @@ def test_fusion_cuts_the_false_positives_of_2d_alone_under_shadows():
     assert all(0 <= a.conflict < 1 and a.sources >= 2 for a in result.anomalies)
 
 
+def test_the_relief_map_keeps_a_screw_head_and_drops_a_stereo_sized_blob():
+    """On a wall's 1 mm grid: a loose head (8.5 mm across, +3 mm) is a sharp change; a blob of
+    the stereo's own size (20 mm2 beyond 2 mm once denoised, as seed 7 had three of on plain
+    board; kept at the old 8 mm2) is not."""
+    from components.anomalies.relief import relief_map
+
+    rng = np.random.default_rng(1)
+    count = np.full((200, 300), 3)
+    residual = rng.normal(0, 0.3, count.shape)
+    r, c = np.mgrid[0:200, 0:300]
+    head = (r - 100) ** 2 + (c - 80) ** 2 <= 4.25 ** 2
+    blob = (r - 100) ** 2 + (c - 220) ** 2 <= 3 ** 2
+    residual[head], residual[blob] = 3.0, -2.5
+    mask, mean = relief_map(residual * count, count, 1.0, ReliefConfig())
+    assert mask[head].mean() > 0.6 and not mask[blob].any() and mask.sum() < 1.5 * head.sum()
+    old, _ = relief_map(residual * count, count, 1.0, ReliefConfig(min_area_mm2=8.0))
+    assert old[blob].sum() >= 15  # what the test tells apart
+
+
 def test_relief_finds_a_screw_head_standing_out_and_nothing_on_a_plane():
     K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
     rng = np.random.default_rng(0)

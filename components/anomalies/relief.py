@@ -21,7 +21,9 @@ class ReliefConfig(BaseModel):
                              "(the merged height map's noise is ~1.3 mm at its 99.9th percentile at 0.38 m)")
     smooth_mm: float = Field(25.0, gt=0, description="the smooth surface's Gaussian sigma, on the wall")
     denoise_px: int = Field(3, ge=1, description="Gaussian kernel (cells) on the height map before the test")
-    min_area_mm2: float = Field(8.0, ge=0, description="smaller departures are noise")
+    min_area_mm2: float = Field(25.0, ge=0, description="smaller departures are noise: the stereo's own blobs, "
+                                "its matching window wide, reach 10-20 mm2 beyond 2 mm on seed 7's plain board "
+                                "(three false 3-D defects at 8 mm2); a screw head 8.5 mm across is 57 mm2")
     corner_margin_mm: float = Field(35.0, ge=0, description="no 3-D evidence this near an inside corner (stereo "
                                     "rounds it off over its matching window)")
 
