@@ -75,7 +75,8 @@ def test_a_malformed_report_is_refused_with_its_name_and_the_field(tmp_path, tru
 
 def test_a_volumetric_defect_away_from_every_screw_is_counted_false(truth_file):
     """The scene's faces have nothing sharp but the screw heads: a 3-D defect at a head is one of
-    them, one 10 cm away is false (named), none passes."""
+    them (a loose head's relief, seen obliquely, 12 mm off its centre), one 10 cm away is false
+    (named), none passes."""
     from types import SimpleNamespace
 
     from components.evaluate.table import Targets, volumetric_row
@@ -83,7 +84,7 @@ def test_a_volumetric_defect_away_from_every_screw_is_counted_false(truth_file):
 
     truth = InspectionReport.model_validate_json(truth_file.read_text())
     head = np.array(truth.screws[0].position_m)
-    at = VolumetricDefect(id="v_at", surface="wall_a", centroid_m=tuple(head + [0.0, -0.003, 0.002]), area_mm2=50,
+    at = VolumetricDefect(id="v_at", surface="wall_a", centroid_m=tuple(head + [0.012, -0.003, 0.002]), area_mm2=34,
                           height_mm=3.1)
     off = VolumetricDefect(id="v_off", surface="wall_a", centroid_m=tuple(head + [0.1, 0.0, 0.0]), area_mm2=12,
                            height_mm=-2.3)
