@@ -73,6 +73,9 @@ def test_stain_and_crack_are_found_with_their_masks_areas_and_kinds(leg_b):
     r = compare(result, scene.ground_truth, faces)
     rows = {a["truth"]: a for a in r["anomalies"]}
     assert set(rows) == {"discoloration_00", "crack_00"} and r["missed"] == [] and r["false"] == []
+    assert r["unseen"] == []
+    strict = compare(result, scene.ground_truth, faces, min_seen=1.01)  # as if the frames had not looked there
+    assert strict["anomalies"] == [] and {u["truth"] for u in strict["unseen"]} == {"discoloration_00", "crack_00"}
     stain, crack = rows["discoloration_00"], rows["crack_00"]
     assert stain["kinds"] == ["discoloration"] and crack["kinds"] == ["crack"]
     assert stain["iou"] >= 0.9 and abs(stain["area_error"]) <= 0.1, stain

@@ -104,13 +104,14 @@ def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple]
         dets = dets.model_copy(update={"anomalies": [a.model_copy(update={"accepted": True}) for a in dets.anomalies]})
     kinds = {a.id: a.kind for a in truth.anomalies}
     true_area = {a.id: a.area_mm2 for a in truth.anomalies}
-    rows, used = [], set()
+    rows, used, unseen = [], set(), []
     for k, (grid, truth_masks) in enumerate(zip(dets.grids, truth_in_grids(faces, dets.grids))):
         labels, seen = dets.mask(k), dets.seen(k)
         mine = [a for a in dets.accepted if a.surface == grid.surface]
         for anomaly_id, T in truth_masks.items():
             seen_share = float(seen[T].mean())
-            if seen_share < min_seen:
+            if seen_share < min_seen:  # not judged for its mask, but the inspection did not look there
+                unseen.append({"truth": anomaly_id, "surface": grid.surface, "seen": seen_share})
                 continue
             over = [a for a in mine if (labels[T] == a.label).any()]
             used.update(a.id for a in over)
@@ -126,7 +127,7 @@ def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple]
     false = [a.id for a in dets.accepted if a.id not in used]
     found = [r for r in rows if r["detections"]]
     return {"rule": dets.rule, "frames": dets.frames, "truth": len(rows), "found": len(found),
-            "missed": [r["truth"] for r in rows if not r["detections"]], "false": false,
+            "missed": [r["truth"] for r in rows if not r["detections"]], "false": false, "unseen": unseen,
             "kinds_right": sum(r["kinds"] and all(k == r["kind_truth"] for k in r["kinds"]) for r in found),
             "iou_min": min((r["iou"] for r in found), default=None),
             f"iou_{tolerance_mm:g}mm_min": min((r[f"iou_{tolerance_mm:g}mm"] for r in found), default=None),

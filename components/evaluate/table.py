@@ -175,6 +175,9 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
             rows += anomaly_rows(report, truth, t, {r["truth"]: r["iou"] for r in res["anomalies"]},
                                  {r["truth"] for r in res["anomalies"]})
             rows.append(volumetric_row(dets, truth, t))
+            unseen = [f"{u['truth']} ({u['seen']:.0%} seen)" for u in res["unseen"]]
+            rows.append(Row("anomalies", "on the inspected faces, not seen by the detector's frames", "0",
+                            str(len(unseen)), ", ".join(unseen) or "0", "0", not unseen))
     seen = visible_screws(run_dir, truth) if report.screws or _recorded(run_dir, "qam.ScrewDetections") else set()
     if seen or report.screws:
         rows += screw_rows(report, truth, t, seen)
