@@ -17,6 +17,7 @@ layout saves is the copies nobody needs.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import time
 from dataclasses import dataclass
@@ -27,6 +28,7 @@ import zenoh
 from schemas.bulk import join_parts
 
 KEY_ROOT = "qam"
+FAULT_ENV = "QAM_FAULT_DROP"  # fault injection for tests: "node:topic:k,..." drops node's k-th sample of topic
 SHM_MIN_BYTES = 64 * 1024  # fresh bulk from this size is written straight into shared memory
 
 
@@ -110,6 +112,25 @@ class Bus:
         self.shm_bytes = 0  # written into the pool
         self.shm_fallbacks = 0  # pool full: sent by copy
         self._subscribers: list = []
+        self._drops: dict[str, set[int]] = {}  # topic -> indices of received samples to drop (fault injection)
+        self._received: dict[str, int] = {}
+
+    def inject_drops(self, node: str, spec: str | None = None) -> None:
+        """Fault injection (``QAM_FAULT_DROP``, tests only): entries ``node:topic:k`` make this
+        session lose the k-th sample (from 0) it receives on ``topic`` when it is ``node``'s,
+        as a transport that loses a message would."""
+        for entry in filter(None, (spec if spec is not None else os.environ.get(FAULT_ENV, "")).split(",")):
+            who, topic, k = entry.rsplit(":", 2) if entry.count(":") >= 2 else ("", "", "")
+            if who == node and k.isdigit():
+                self._drops.setdefault(topic, set()).add(int(k))
+
+    def _dropped(self, topic: str) -> bool:
+        drops = self._drops.get(topic)
+        if not drops:
+            return False
+        k = self._received.get(topic, 0)
+        self._received[topic] = k + 1
+        return k in drops
 
     @classmethod
     def open(cls, config: zenoh.Config, namespace: str, shm_pool_bytes: int = 0) -> "Bus":
@@ -148,12 +169,38 @@ class Bus:
         def on_sample(sample: zenoh.Sample) -> None:
             att = sample.attachment
             topic = fixed if fixed is not None else topic_of(ns, str(sample.key_expr))
+            if self._drops and self._dropped(topic):
+                return
             if att is None:
                 callback(RawMessage(topic, sample.payload.to_bytes()))
             else:  # a head: the payload is a bulk field, left in zenoh's buffer until read
                 callback(RawMessage(topic, sample.payload, att.to_bytes()))
 
         self._subscribers.append(self.session.declare_subscriber(key_for(ns, topic_expr), on_sample))
+
+    def queryable(self, topic_expr: str, answer: Callable[[str], "RawMessage | str | None"]) -> None:
+        """Answer gets on ``topic_expr``: ``answer(topic)`` gives a message (replied with its
+        head as attachment), an error text, or None (no reply). Runs on zenoh threads."""
+        ns = self.namespace
+
+        def on_query(query) -> None:
+            got = answer(topic_of(ns, str(query.key_expr)))
+            if isinstance(got, RawMessage):
+                query.reply(query.key_expr, got.body, attachment=got.head or None)
+            elif isinstance(got, str):
+                query.reply_err(got.encode())
+
+        self._subscribers.append(self.session.declare_queryable(key_for(ns, topic_expr), on_query))
+
+    def get(self, topic: str, timeout_s: float) -> "RawMessage | str | None":
+        """The first answer of a queryable on ``topic``: a message, an error text, or None when
+        nobody answers (no queryable, or none in ``timeout_s``)."""
+        for reply in self.session.get(key_for(self.namespace, topic), timeout=timeout_s):
+            if reply.ok is None:
+                return reply.err.payload.to_bytes().decode(errors="replace")
+            att = reply.ok.attachment
+            return RawMessage(topic, reply.ok.payload.to_bytes(), att.to_bytes() if att is not None else b"")
+        return None
 
     def close(self) -> None:
         for s in self._subscribers:

@@ -42,6 +42,7 @@ class LiveRunner:
         self.mission, self.spec = mission, mission.node(node)
         self.bus = Bus.open(peer_config(self.spec.connect or connect, mission.bus.shared_memory), namespace,
                             mission.bus.shm_pool_bytes)
+        self.bus.inject_drops(node)  # QAM_FAULT_DROP (tests): a transport that loses messages
         self.sink = LiveSink(self.bus, node, incarnation)
         self.incarnation = incarnation
         self.started = threading.Event()
@@ -175,7 +176,9 @@ class LiveRunner:
         self.served = {topic for topic, item in ex.wiring.items() if item.kind == "service"}
         self.sink.declare(ex.output_topics.values())
         if self.mission.clock.lockstep:
-            self.gate = StepGate(self.bus, self.spec.name, self.incarnation, codecs)
+            self.gate = StepGate(self.bus, self.spec.name, self.incarnation, codecs,
+                                 log=self.sink.log)
+            self.sink.kept = self.gate.outbox.keep  # for a consumer whose copy is lost on the way
             ex.emitted = []  # the acks report what went out, in order
         else:
             latest: dict[str, list[str]] = {}
@@ -271,9 +274,7 @@ class LiveRunner:
                 for mid in grant.deliveries:
                     raw = self.gate.take(tuple(mid), self.stopping)
                     if raw is None:
-                        if not self.stopping.is_set():
-                            self.sink.log("error", f"lockstep: granted message {list(mid)} never arrived; skipped")
-                        continue
+                        continue  # stopping, or its producer died with it (the gate said which)
                     ex.handle(raw)
         except BaseException as exc:
             self.failure = exc

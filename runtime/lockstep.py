@@ -20,6 +20,10 @@ the run. Written here: no zenoh or MCAP library schedules processes. Service cal
 outside the rounds (a caller waits inside its handler); ``latest`` queues hand on every message. A
 node that fails gives up its grant; while it is restarted the world waits, then it is started
 again (``on_start``) and takes part from the next step.
+
+Nothing granted is lost to the transport: a node keeps what it published in its last grants
+(:class:`Outbox`) for a consumer whose copy did not come, and a grant not acked is sent again
+(answered once). A run stays the run its inputs make, however loaded the machine.
 """
 from __future__ import annotations
 
@@ -34,8 +38,11 @@ from schemas.header import Header
 from schemas.mission import Mission
 from schemas.std import MessageId, StepAck, StepGrant
 
-DELIVERY_WAIT_S = 30.0  # a granted message that does not arrive (its producer died) is given up
+DELIVERY_WAIT_S = 30.0  # a granted message its producer cannot hand on either (the producer died) is given up
+RECOVER_AFTER_S = 3.0  # a granted message not here by then is fetched from its producer's outbox
+REGRANT_S = 20.0  # a grant not acked by then is sent again (lost on the way, or its ack was)
 MAX_BATCH = 50  # steps the clock provider may take in one grant while nobody consumes what it publishes
+KEPT_ACKS = 8  # acks a node keeps to answer a grant sent again
 
 
 def grant_topic(node: str) -> str:
@@ -46,17 +53,61 @@ def ack_topic(node: str) -> str:
     return f"_lockstep/ack/{node}"
 
 
-class StepGate:
-    """The node side: inputs wait in an inbox until a grant names them."""
+def outbox_topic(node: str, incarnation: int, seq: int, topic: str) -> str:
+    return f"_lockstep/outbox/{node}/{incarnation}/{seq}/{topic}"
 
-    def __init__(self, bus: Bus, node: str, incarnation: int, header_codecs: dict[str, object]):
-        self.node, self.incarnation = node, incarnation
+
+class Outbox:
+    """What a node published during its last grants, for a consumer whose copy was lost.
+
+    A message published in round r is handed on in round r+1, and a node is granted at most once a
+    round, so what went out before the node's last two acks has been taken by everyone: keeping
+    the outputs since then is enough (written here: zenoh's reliable channels lose nothing a link
+    keeps, but a link that closes and reopens under load takes its queue with it).
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._generations: list[dict[tuple[str, int], RawMessage]] = [{}, {}, {}]  # since the last ack, then two acked
+
+    def keep(self, topic: str, seq: int, head: bytes, body) -> None:
+        with self._lock:
+            self._generations[0][(topic, seq)] = RawMessage(topic, body, head)
+
+    def acked(self) -> None:
+        with self._lock:
+            self._generations = [{}] + self._generations[:2]
+
+    def find(self, topic: str, seq: int) -> RawMessage | None:
+        with self._lock:
+            return next((g[(topic, seq)] for g in self._generations if (topic, seq) in g), None)
+
+
+class StepGate:
+    """The node side: inputs wait in an inbox until a grant names them.
+
+    Delivery is made sure of at both ends: a granted message that does not come is fetched from its
+    producer's :class:`Outbox` (``_lockstep/outbox/...``, a zenoh queryable), a grant sent again
+    (its ack was lost, or it was) is answered with the ack it already had, never run twice.
+    """
+
+    def __init__(self, bus: Bus, node: str, incarnation: int, header_codecs: dict[str, object],
+                 log: Callable[[str, str], None] = lambda level, text: None):
+        self.bus, self.node, self.incarnation = bus, node, incarnation
         self.codecs = header_codecs
+        self.log = log  # (level, text)
         self.inbox: dict[MessageId, RawMessage] = {}
+        self.recovered: set[MessageId] = set()  # fetched: the late original is not kept
         self.cv = threading.Condition()
         self.grants: queue.Queue = queue.Queue()
         self.ack_pub = bus.publisher(ack_topic(node))
         self._ack_seq = 0
+        self._grant_lock = threading.Lock()
+        self._granted = -1  # highest grant index queued
+        self._acks: dict[int, bytes] = {}  # index -> the ack sent (kept for a grant sent again)
+        self.outbox = Outbox()
+        prefix = f"_lockstep/outbox/{node}/{incarnation}/"
+        bus.queryable(prefix + "**", lambda topic: self._answer(topic[len(prefix):]))
         bus.subscribe(grant_topic(node), self._on_grant)
 
     def put(self, raw: RawMessage) -> None:
@@ -64,17 +115,34 @@ class StepGate:
             h = self.codecs[raw.topic].decode_header_parts(raw.head, raw.body)
         except Exception:
             return  # malformed: no sequencer can have granted it (nobody acked it)
+        mid = (raw.topic, h.source, h.incarnation, h.seq)
         with self.cv:
-            self.inbox[(raw.topic, h.source, h.incarnation, h.seq)] = raw
+            if mid in self.recovered:
+                self.recovered.discard(mid)
+                return
+            self.inbox[mid] = raw
             self.cv.notify_all()
+
+    def _answer(self, rest: str) -> RawMessage | str:
+        seq, _, topic = rest.partition("/")
+        kept = self.outbox.find(topic, int(seq)) if seq.isdigit() else None
+        return kept if kept is not None else f"{self.node} no longer keeps {topic} #{seq}"
 
     def _on_grant(self, raw: RawMessage) -> None:
         try:
             grant = StepGrant.codec().decode(raw.payload)
         except Exception:
             return
-        if grant.target == self.node:
-            self.grants.put(grant)
+        if grant.target != self.node:
+            return
+        with self._grant_lock:
+            if grant.index <= self._granted:  # sent again: answer with the ack it got, if done
+                ack = self._acks.get(grant.index)
+                if ack is not None:
+                    self.ack_pub.put(ack)
+                return
+            self._granted = grant.index
+        self.grants.put(grant)
 
     def next_grant(self, timeout: float) -> StepGrant | None:
         try:
@@ -83,14 +151,40 @@ class StepGate:
             return None
 
     def take(self, mid: MessageId, stopping: threading.Event) -> RawMessage | None:
-        deadline = time.monotonic() + DELIVERY_WAIT_S
+        """The granted message ``mid``: from the inbox, else (not here after RECOVER_AFTER_S) from
+        its producer's outbox; None only when stopping or when nobody can hand it on any more."""
+        start = time.monotonic()
+        ask_at = start + RECOVER_AFTER_S
         with self.cv:
             while mid not in self.inbox:
-                left = deadline - time.monotonic()
-                if left <= 0 or stopping.is_set():
+                if stopping.is_set():
                     return None
-                self.cv.wait(min(left, 0.2))
+                now = time.monotonic()
+                if now >= ask_at:
+                    self.cv.release()
+                    try:
+                        got = self._fetch(mid)
+                    finally:
+                        self.cv.acquire()
+                    if mid in self.inbox:
+                        break  # came meanwhile
+                    if isinstance(got, RawMessage):
+                        self.recovered.add(mid)
+                        self.log("warning", f"lockstep: granted message {list(mid)} was lost on the way; fetched from {mid[1]}")
+                        return got
+                    if isinstance(got, str) or now - start >= DELIVERY_WAIT_S:
+                        self.log("error", f"lockstep: granted message {list(mid)} never arrived and "
+                                  f"{got or f'{mid[1]} does not answer'}; skipped")
+                        return None
+                    ask_at = time.monotonic() + RECOVER_AFTER_S
+                    continue
+                self.cv.wait(min(ask_at - now, 0.2))
             return self.inbox.pop(mid)
+
+    def _fetch(self, mid: MessageId) -> RawMessage | str | None:
+        topic, source, incarnation, seq = mid
+        got = self.bus.get(outbox_topic(source, incarnation, seq, topic), timeout_s=RECOVER_AFTER_S)
+        return RawMessage(topic, got.body, got.head) if isinstance(got, RawMessage) else got
 
     def ack(self, grant: StepGrant, emitted: list[tuple[str, int]], sim_time_ns: int, done: bool, steps: int = 0) -> None:
         """``emitted``: (topic, seq) of every output since the last ack, in the order they went out
@@ -106,7 +200,13 @@ class StepGate:
                       sim_time_ns=sim_time_ns, done=done, steps=steps)
         ack.header = Header(stamp_ns=sim_time_ns, seq=self._ack_seq, source=self.node, incarnation=self.incarnation)
         self._ack_seq += 1
-        self.ack_pub.put(StepAck.codec().encode(ack))
+        payload = StepAck.codec().encode(ack)
+        self.outbox.acked()
+        with self._grant_lock:
+            self._acks[grant.index] = payload
+            for old in sorted(self._acks)[:-KEPT_ACKS]:
+                del self._acks[old]
+        self.ack_pub.put(payload)
 
 
 class Sequencer(threading.Thread):
@@ -141,6 +241,7 @@ class Sequencer(threading.Thread):
         self.started: dict[str, int] = {}  # node -> incarnation that got its start grant
         self._index = 0
         self._seq = 0
+        self._sent: dict[int, tuple[bytes, float]] = {}  # grants not acked yet: payload, when last sent
         self.steps = 0
 
     # --- acks ------------------------------------------------------------------------------
@@ -161,7 +262,8 @@ class Sequencer(threading.Thread):
                       max_steps=max_steps, consumed=list(consumed))
         g.header = Header(stamp_ns=self.sim_time_ns, seq=self._seq, source="runtime")
         self._seq += 1
-        self.pubs[node].put(StepGrant.codec().encode(g))
+        self._sent[index] = (StepGrant.codec().encode(g), time.monotonic())
+        self.pubs[node].put(self._sent[index][0])
         return index
 
     def _await(self, pending: dict[str, int]) -> list[StepAck]:
@@ -175,10 +277,17 @@ class Sequencer(threading.Thread):
                     if ack is not None:
                         got.append(ack)
                         del pending[node]
+                        self._sent.pop(index, None)
             for node in list(pending):
                 if self.alive(node) is None:
                     self.warn(f"lockstep: {node} is gone; its grant {pending[node]} is given up")
-                    del pending[node]
+                    self._sent.pop(pending.pop(node), None)
+            now = time.monotonic()
+            for node, index in pending.items():  # lost, or its ack was: the node answers a repeat once
+                payload, sent = self._sent[index]
+                if now - sent >= REGRANT_S:
+                    self._sent[index] = (payload, now)
+                    self.pubs[node].put(payload)
             if self.stop_request.is_set() and pending:
                 return got
         return got

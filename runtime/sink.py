@@ -34,6 +34,7 @@ class LiveSink:
         self._replies: dict[str, RawMessage] = {}
         self._reply_cv = threading.Condition()
         self.done_detail: str | None = None
+        self.kept = None  # lockstep: (topic, seq, head, body) of every output, kept for a lost copy
 
     def _pub(self, topic: str):
         pub = self._pubs.get(topic)
@@ -47,6 +48,8 @@ class LiveSink:
 
     def publish(self, topic: str, head: bytes, body, seq: int) -> None:
         pub = self._pubs.get(topic) or self._pub(topic)
+        if self.kept is not None:
+            self.kept(topic, seq, head, body)
         if head:
             pub.put_parts(head, body)
         else:

@@ -100,3 +100,51 @@ def test_collisions_with_the_scene_and_with_itself(kin, scene):
     folded = q.copy()
     folded[5] = 2.09  # wrist bent back: the sensor kit meets the forearm
     assert any({c.a, c.b} == {"link_4_0", "kit_plate_0"} for c in checker.contacts(folded))
+
+
+def test_a_move_between_two_close_views_of_a_wall_goes_out_across_and_back_in_when_it_must(kin):
+    """Two views of the inside corner's short wall at the close scan's 0.38 m: where the straight
+    joint move and every other simple route swing the kit into a wall, the last route (retreat,
+    transfer, approach along the goal's optical axis) is free; its approach waypoint has the
+    sensor backed out along the goal's axis. Routes are yielded: the first costs no IK."""
+    from components.arm.collision import BoxObstacle
+    from components.arm.controller import ArmController
+
+    walls = [BoxObstacle("wall_a", pin.SE3(np.eye(3), np.array([2.875, 1.68, 1.0])), (1.65, 0.2, 2.0)),
+             BoxObstacle("wall_b", pin.SE3(np.eye(3), np.array([3.68, 1.275, 1.0])), (0.2, 0.95, 2.0)),
+             BoxObstacle("floor", pin.SE3(np.eye(3), np.array([2.9, 0, -0.05])), (40, 40, 0.1))]
+    checker = CollisionChecker(kin, boxes=walls)
+    ctl = ArmController.__new__(ArmController)
+    ctl.kin, ctl.collisions, ctl.config, ctl.rng = kin, checker, ArmController.Config(), np.random.default_rng(0)
+    rng = np.random.default_rng(1)
+    axis_x = np.column_stack([[0, -1.0, 0], [0, 0, -1.0], [1.0, 0, 0]])  # optical z along +x, image y down
+
+    def view(y, z):
+        for _ in range(8):
+            r = kin.ik(pin.SE3(axis_x, np.array([3.27, y, z])), "d415_optical", kin.random_configuration(rng),
+                       rng=rng, restarts=2)
+            if r.ok and not checker.in_collision(r.q):
+                return r.q
+
+    def free(waypoints):
+        path = [a + t * (b - a) for a, b in zip(waypoints[:-1], waypoints[1:]) for t in np.linspace(0, 1, 40)]
+        return checker.path_contacts(np.array(path)) is None
+
+    rescued = None
+    for _ in range(60):
+        y0, z0 = rng.uniform(0.9, 1.6), rng.uniform(0.15, 0.8)
+        y1, z1 = np.clip(y0 + rng.uniform(-0.3, 0.3), 0.9, 1.6), np.clip(z0 + rng.uniform(-0.3, 0.3), 0.12, 0.9)
+        qa, qb = view(y0, z0), view(y1, z1)
+        if qa is None or qb is None:
+            continue
+        routes = ctl._routes(qa, qb, "d415_optical")
+        assert np.allclose(next(routes), [qa, qb])  # straight first, computed without IK
+        rest = list(routes)
+        if not free([qa, qb]) and not any(free(r) for r in rest[:-1]) and free(rest[-1]):
+            rescued = (qb, rest[-1])
+            break
+    assert rescued is not None, "no move in 60 needed the retreat-transfer-approach route"
+    qb, route = rescued
+    approach, goal = kin.fk(route[-2], "d415_optical"), kin.fk(qb, "d415_optical")
+    back = goal.translation - approach.translation
+    assert np.dot(back, goal.rotation[:, 2]) == pytest.approx(ArmController.Config().backoff_m, abs=0.01)

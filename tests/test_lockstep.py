@@ -147,3 +147,57 @@ def test_an_input_wired_to_several_publishers_gets_all_of_them_in_a_fixed_order(
         seqs = [e[4] for e in trace if e[2] == source]
         assert seqs == [m["header"]["seq"] for m in sent]  # all, in publication order
     assert_identical(data_topics(out), data_topics(runs[1][1]))
+
+
+def test_a_message_or_grant_the_transport_loses_is_recovered_and_the_run_is_the_same(tmp_path, monkeypatch):
+    """Fault injection (QAM_FAULT_DROP): the accumulator's session loses one of its inputs and one
+    of its grants. It fetches the input from its producer's outbox, the sequencer sends the grant
+    again, and the run records exactly what a run without losses records."""
+    from conftest import messages
+
+    (tmp_path / "clean").mkdir()
+    (tmp_path / "lossy").mkdir()
+    clean, clean_out = run_mission(tmp_path / "clean", FAN_IN, timeout=120)
+    assert clean.returncode == 0, clean.stderr
+    monkeypatch.setenv("QAM_FAULT_DROP", "acc:fast/value:7,acc:_lockstep/grant/acc:12")
+    lossy, out = run_mission(tmp_path / "lossy", FAN_IN, timeout=180)
+    assert lossy.returncode == 0, lossy.stderr
+    logs = [m["message"] for m in messages(out, "_log/acc")]
+    assert any("fast/value" in t and "lost on the way; fetched from fast" in t for t in logs), logs
+    assert not any("skipped" in t for t in logs), logs
+    assert len(messages(out, "acc/total")) == 70
+    assert_identical(data_topics(clean_out), data_topics(out))
+    v = qam("replay", str(out), "--verify", timeout=120)
+    assert v.returncode == 0, v.stdout + v.stderr
+
+
+def test_a_granted_message_whose_producer_is_gone_is_given_up_with_an_error(tmp_path, monkeypatch):
+    """The twin: nobody can hand the lost message on (its producer no longer keeps it), so the
+    consumer says which message it skipped, as an error, instead of waiting for ever."""
+    from runtime.bus import RawMessage
+    from runtime.lockstep import StepGate
+
+    class FakeBus:
+        def publisher(self, topic):
+            return None
+
+        def queryable(self, expr, answer):
+            pass
+
+        def subscribe(self, expr, cb):
+            pass
+
+        def get(self, topic, timeout_s):
+            return "fast no longer keeps fast/value #7"
+
+    import threading
+
+    import runtime.lockstep as lockstep
+
+    monkeypatch.setattr(lockstep, "RECOVER_AFTER_S", 0.05)
+    logged = []
+    gate = StepGate(FakeBus(), "acc", 0, {}, log=lambda level, text: logged.append((level, text)))
+    assert gate.take(("fast/value", "fast", 0, 7), threading.Event()) is None
+    assert logged and logged[0][0] == "error" and "fast/value" in logged[0][1] and "skipped" in logged[0][1]
+    gate.inbox[("fast/value", "fast", 0, 8)] = RawMessage("fast/value", b"{}")
+    assert gate.take(("fast/value", "fast", 0, 8), threading.Event()).body == b"{}"

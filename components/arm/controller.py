@@ -15,6 +15,8 @@ goal stops the arm where it is (with ``preempt``: a cancel).
 """
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pinocchio as pin
 from pydantic import Field
@@ -196,7 +198,7 @@ class ArmController(Node):
             # the sensors saw only once the arm was beside it must not trap the arm); the goal may not
             # a blocked route is searched around (RRT-Connect; while exploring only briefly: the
             # explorer has other frontiers to look at)
-            for waypoints in routes + [None]:
+            for waypoints in itertools.chain(routes, [None]):
                 if waypoints is None:  # the simple routes collide: search one (RRT-Connect)
                     waypoints = self._search(q_from, q_goal, goal.avoid_unknown, here)
                     if waypoints is None:
@@ -223,18 +225,29 @@ class ArmController(Node):
                             f" {np.degrees(best.rotation_error_rad):.2f} deg off)", q=best.q,
                             perr=best.position_error_m, rerr=best.rotation_error_rad)
 
-    def _routes(self, q_from: np.ndarray, q_goal: np.ndarray, frame: str) -> list[list[np.ndarray]]:
-        """The simple routes, in order: straight in joint space; via the tucked posture (facing
-        along the track either way: at the track's ends one side sticks out of the site); tucked
-        along the track, then unfolded; each also after backing the frame out first."""
+    def _routes(self, q_from: np.ndarray, q_goal: np.ndarray, frame: str):
+        """The simple routes, in order (yielded: the later ones cost an IK each, computed only when
+        the earlier collide): straight in joint space; via the tucked posture (facing along the
+        track either way: at the track's ends one side sticks out of the site); tucked along the
+        track, then unfolded; each also after backing the frame out first; backed out, then
+        straight; last retreat, transfer, approach: backed out, to the goal backed out, then in along
+        the goal's optical axis (a straight joint move between two postures close to one wall swings
+        the kit into it: seed 3's close views at wall_b's foot)."""
+        yield [q_from, q_goal]
         tucked = [np.concatenate([[q_from[0], yaw], self.kin.q_rest[2:]]) for yaw in (0.0, np.pi - 0.05)]
         if q_from[0] > 0.5 * self.kin.upper[0]:
             tucked.reverse()  # beyond the middle, face back along the track first
         via = [[t] for t in tucked] + [[t, np.concatenate([[q_goal[0]], t[1:]])] for t in tucked]
+        for v in via:
+            yield [q_from] + v + [q_goal]
         backed = self._backed_off(q_from, frame)
-        firsts = [[q_from]] + ([[q_from, backed]] if backed is not None else [])
-        return [[q_from, q_goal]] + [f + v + [q_goal] for f in firsts for v in via] + \
-            ([[q_from, backed, q_goal]] if backed is not None else [])
+        if backed is not None:
+            for v in via:
+                yield [q_from, backed] + v + [q_goal]
+            yield [q_from, backed, q_goal]
+        approach = self._backed_off(q_goal, frame)
+        if approach is not None:
+            yield ([q_from, backed] if backed is not None else [q_from]) + [approach, q_goal]
 
     def _search(self, q_from: np.ndarray, q_goal: np.ndarray, avoid_unknown: bool, here: np.ndarray):
         """RRT-Connect; while exploring (the unknown is an obstacle, little room to search in) with
