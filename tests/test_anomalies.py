@@ -158,24 +158,6 @@ def test_dempster_rule_matches_hand_computation():
         Mass(0.7, 0.7, 0.0)
 
 
-def test_a_frame_that_saw_a_crack_near_its_edge_says_clear_with_less_weight():
-    """Seed 3's crack_00: two frames flagged it near their axes, two judged it clear near their
-    edges, the relief was flat. With each "clear" weighted by how near the frame's axis it saw the
-    crack, the crack is kept; with full weight (a stain's case, or the frames on axis), the tie
-    and the flat relief reject it. A flag near the edge keeps its full weight."""
-    from components.anomalies.fusion import FusionConfig, frame_mass, fuse
-
-    cfg = FusionConfig()
-    flagged, edge_clear, axis_clear = (0.9, 1.0, 0.7), (0.1, 1.0, 0.2), (0.1, 1.0, 1.0)
-    kept, _, accepted = fuse([flagged, flagged, edge_clear, edge_clear], 0.0, cfg)
-    assert accepted and kept.defect > kept.clear
-    m, k, accepted = fuse([flagged, flagged, axis_clear, axis_clear], 0.0, cfg)
-    assert not accepted and m.clear > m.defect and k > 0.3
-    assert frame_mass(0.9, 1.0, cfg, axis=0.1) == frame_mass(0.9, 1.0, cfg) == Mass(0.6, 0.0, 0.4)
-    edge = frame_mass(0.1, 1.0, cfg, axis=0.2)
-    assert (edge.defect, edge.clear, edge.uncertain) == (0.0, pytest.approx(0.12), pytest.approx(0.88))
-
-
 def test_fusion_cuts_the_false_positives_of_2d_alone_under_shadows():
     """Leg B seen twice, under an even light and under a light from behind the mockup that leaves
     all but a grazed corner of the view in shadow: 2-D alone takes the bright corner for an

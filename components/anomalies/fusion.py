@@ -5,12 +5,7 @@ The sources, one mass function each (``dempster.Mass``):
 - every frame that saw the candidate: it flagged (at least ``flagged_share`` of the candidate's
   cells it judged) -> {defect}, else -> {clear}, with ``frame_strength``, discounted by the frame's
   lighting reliability (``edges.lighting_reliability``: a frame under a harsh, shadowed light says
-  less) and by how much of the candidate it judged (``view_weight``); a thin candidate's (a
-  crack's) {clear} also by how near its optical axis the frame saw it (``axis``: towards a
-  frame's edge its pixels grow, so a 2 mm line there is missed, not absent — seed 3's crack_00
-  was flagged by the two frames that saw it 9 cm off axis and judged clear by two that saw it at
-  23 cm, and lost; a flag near the edge still counts in full, and a stain's visibility does not
-  hang on resolution: seed 3's shadow of a box, one frame's, stays out);
+  less) and by how much of the candidate it judged (``view_weight``);
 - the 3-D relief (sharp depth changes in the fused stereo + laser depth) over the candidate: where
   at least ``relief_share`` of it stands out -> {defect} with ``relief_strength``; flat -> {clear}
   with only ``flat_strength``: discoloration is flat, so flatness is weak evidence.
@@ -48,11 +43,8 @@ def view_weight(judged_share: float, cfg: FusionConfig) -> float:
     return min(1.0, judged_share / cfg.full_view)
 
 
-def frame_mass(flagged_share: float, reliability: float, cfg: FusionConfig, axis: float = 1.0) -> Mass:
-    """One frame's say: defect when it flagged enough of what it judged, else clear, the latter
-    also discounted by ``axis`` (1 on the optical axis, towards 0 at the frame's edge)."""
-    defect = flagged_share >= cfg.flagged_share
-    return Mass.saying(defect, cfg.frame_strength).discounted(reliability * (1.0 if defect else axis))
+def frame_mass(flagged_share: float, reliability: float, cfg: FusionConfig) -> Mass:
+    return Mass.saying(flagged_share >= cfg.flagged_share, cfg.frame_strength).discounted(reliability)
 
 
 def relief_mass(relief_share: float, cfg: FusionConfig) -> Mass:
@@ -61,10 +53,10 @@ def relief_mass(relief_share: float, cfg: FusionConfig) -> Mass:
     return Mass.saying(False, cfg.flat_strength)
 
 
-def fuse(frames: list[tuple[float, ...]], relief_share: float | None, cfg: FusionConfig) -> tuple[Mass, float, bool]:
-    """(combined mass, conflict, defect?) from the frames' (flagged share, reliability[, axis]) and
-    the relief share (None: no 3-D evidence)."""
-    masses = [frame_mass(f[0], f[1], cfg, *f[2:]) for f in frames]
+def fuse(frames: list[tuple[float, float]], relief_share: float | None, cfg: FusionConfig) -> tuple[Mass, float, bool]:
+    """(combined mass, conflict, defect?) from the frames' (flagged share, reliability) and the
+    relief share (None: no 3-D evidence)."""
+    masses = [frame_mass(share, r, cfg) for share, r in frames]
     if relief_share is not None:
         masses.append(relief_mass(relief_share, cfg))
     m, k = combine_all(masses)

@@ -161,7 +161,7 @@ class SurfaceVotes:
                 label = int(out.max()) + 1
                 out[region & (out == 0)] = label
                 anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
-                                                self._evidence(k, surface, region, raised, self._thin(surface, region, area))))
+                                                self._evidence(k, surface, region, raised)))
             grids.append(surface.grid())
             masks.append(_png(out))
             seen_out.append(_png((seen > 0).astype(np.uint8)))
@@ -190,13 +190,12 @@ class SurfaceVotes:
         return relief_map(self.residual_sum[k].reshape(s.height, s.width), self.residual_count[k].reshape(s.height, s.width),
                           s.px_m * 1000, self.relief_config)
 
-    def _evidence(self, k: int, surface: Surface, region: np.ndarray, raised: np.ndarray, thin: bool) -> dict:
+    def _evidence(self, k: int, surface: Surface, region: np.ndarray, raised: np.ndarray) -> dict:
         """The candidate's sources, fused (see ``fusion``): every frame that could judge part of it,
         by the share it flagged of what it judged, its say discounted by how much of the candidate
         that part is (``fusion.view_weight``: a stain cut by every frame's edge is a quarter in each
-        of four frames, and four quarters say as much as one frame seeing it whole), a thin one's
-        (a crack's) "clear" also by how near the frame's axis it lies (``fusion``: resolution),
-        and the relief over it."""
+        of four frames, and four quarters say as much as one frame seeing it whole), and the
+        relief over it."""
         cells = np.flatnonzero(region.ravel())
         rows, cols = np.divmod(cells, surface.width)
         frames = []
@@ -204,8 +203,7 @@ class SurfaceVotes:
             judged = f.judges(rows, cols)
             weight = view_weight(judged.sum() / len(cells), self.fusion)
             if weight > 0:
-                axis = float(self._axis_weight(surface, f, rows[judged], cols[judged]).mean()) if thin else 1.0
-                frames.append((float(np.isin(cells[judged], f.flagged).mean()), f.reliability * weight, axis))
+                frames.append((float(np.isin(cells[judged], f.flagged).mean()), f.reliability * weight))
         relief_share = float(raised.ravel()[cells].mean())
         m, conflict, accepted = fuse(frames, relief_share, self.fusion)
         return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,
@@ -226,11 +224,12 @@ class SurfaceVotes:
             return voted, float(voted.sum()) * (surface.px_m * 1000) ** 2, 0
         yes, total, area, area_weight = np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w))
         rr, cc = np.mgrid[r0:r1, c0:c1]
+        reach = self.feather_m / surface.px_m
         for f in frames:
             inside = np.zeros((h, w), np.uint8)
             cv2.fillPoly(inside, [f.hull - np.array([c0, r0], np.int32)], 1)
             # not by the frames' light: that is the fusion's to weigh (the 2-D decision alone is every candidate)
-            weight = self._axis_weight(surface, f, rr, cc) * (inside > 0)
+            weight = np.clip(1.0 - np.hypot(rr - f.centre[0], cc - f.centre[1]) / reach, 0.05, 1.0) * (inside > 0)
             said, mm2 = np.zeros((h, w)), np.zeros((h, w))
             fr, fc = np.divmod(f.flagged, surface.width)
             here = (fr >= r0) & (fr < r1) & (fc >= c0) & (fc < c1)
@@ -251,21 +250,10 @@ class SurfaceVotes:
         flagging = sum(np.isin(near_cells, f.flagged).any() for f in frames)
         return region, float(cell_area[local_near].sum()), int(flagging)
 
-    def _axis_weight(self, surface: Surface, f: Footprint, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """How near ``f``'s optical axis it saw these cells: 1 there, falling to 0.05 at
-        ``feather_m`` (near a frame's edge an outline is cut and a thin line missed)."""
-        reach = self.feather_m / surface.px_m
-        return np.clip(1.0 - np.hypot(rows - f.centre[0], cols - f.centre[1]) / reach, 0.05, 1.0)
-
     @staticmethod
     def _length_mm(surface: Surface, rows: np.ndarray, cols: np.ndarray) -> float:
         (_, _), (w, h), _ = cv2.minAreaRect(np.column_stack([cols, rows]).astype(np.float32))
         return (max(w, h) + 1) * surface.px_m * 1000
-
-    def _thin(self, surface: Surface, region: np.ndarray, area: float) -> bool:
-        """A crack, not a stain: narrower on average than ``crack_width_mm``."""
-        rows, cols = np.nonzero(region)
-        return area / max(self._length_mm(surface, rows, cols), 1e-9) < self.crack_width_mm
 
     def _describe(self, surface: Surface, region: np.ndarray, label: int, area: float, seen: np.ndarray,
                   hits: np.ndarray, index: int, frames: int, evidence: dict) -> AnomalyDetection:
@@ -274,7 +262,7 @@ class SurfaceVotes:
         width = area / max(length, 1e-9)
         centroid = surface.world(np.array([rows.mean()]), np.array([cols.mean()]))[0]
         support = float(hits[region].sum() / max(seen[region].sum(), 1))
-        kind = "crack" if self._thin(surface, region, area) else "discoloration"
+        kind = "crack" if width < self.crack_width_mm else "discoloration"
         return AnomalyDetection(id=f"anomaly_{index:02d}", kind=kind, surface=surface.name, label=label,
                                 centroid_m=tuple(float(x) for x in centroid), area_mm2=area, length_mm=float(length),
                                 mean_width_mm=float(width), frames=max(frames, 1), support=min(support, 1.0),

@@ -25,7 +25,6 @@ import numpy as np
 from components.anomalies.grid import Surface
 from runtime.recording import Recording
 from schemas.inspection import AnomalyDetections, InspectionReport
-from schemas.scene import SceneSpec
 
 
 def detections(run_dir: Path, topic: str = "anomalies/anomalies") -> AnomalyDetections | None:
@@ -40,11 +39,11 @@ def _surface(grid) -> Surface:
 
 def truth_faces(run_dir: Path) -> list[tuple]:
     """(face, label image, labels, mm_per_px) of every surface with anomalies, from a run's scene."""
-    from components.scene.generator import generate
+    from components.evaluate.run_scene import run_scene
 
     scene_dir = Path(run_dir) / "scene"
     truth = InspectionReport.model_validate_json((scene_dir / "ground_truth.json").read_text())
-    scene = generate(SceneSpec.model_validate_json((scene_dir / "scene_spec.json").read_text()))
+    scene = run_scene(run_dir)
     return [(scene.face(rep.id), cv2.imread(str(scene_dir / rep.anomaly_mask.path), cv2.IMREAD_UNCHANGED),
              rep.anomaly_mask.labels, rep.anomaly_mask.mm_per_px)
             for rep in truth.surfaces if rep.anomaly_mask is not None and rep.anomaly_mask.labels]

@@ -109,11 +109,10 @@ class NotFlatTruth:
     plane fit (``scene.truth``), from the faces' exact displacement."""
 
     def __init__(self, run_dir: Path, truth: InspectionReport):
-        from components.scene.generator import generate
+        from components.evaluate.run_scene import run_scene
         from components.scene.truth import fit_plane
-        from schemas.scene import SceneSpec
 
-        scene = generate(SceneSpec.model_validate_json((Path(run_dir) / "scene" / "scene_spec.json").read_text()))
+        scene = run_scene(run_dir)
         self.faces = []
         for rep in truth.surfaces:
             centroid, normal = fit_plane(scene.meshes.object(rep.id))
