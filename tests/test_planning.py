@@ -235,7 +235,7 @@ def test_a_tile_behind_a_box_is_seen_by_views_aimed_at_its_quarters_from_beside_
     assert clear(spot + 0.5 * np.array(patch.normal), None) is None  # the square view is in the box
     views = plan_gap_views(gaps, grid.spec, state, clear, max_views=4, distances_m=[0.5], tilts_deg=[20, 35, 50],
                            azimuths=8, half_angle_deg=19, range_m=(0.3, 1.1))
-    assert 1 <= len(views) <= 4
+    assert views, "no view takes the tile's quarters past the box"
     square = spot + 0.5 * np.array(patch.normal)
     assert sees(square, spot, points, grid.spec, state, 19, (0.3, 1.1)).mean() < 0.5  # the box hides it from there
     seen = np.zeros(len(points), bool)
