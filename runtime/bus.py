@@ -115,11 +115,11 @@ class Bus:
         self._drops: dict[str, set[int]] = {}  # topic -> indices of received samples to drop (fault injection)
         self._received: dict[str, int] = {}
 
-    def inject_drops(self, node: str, spec: str | None = None) -> None:
+    def inject_drops(self, node: str) -> None:
         """Fault injection (``QAM_FAULT_DROP``, tests only): entries ``node:topic:k`` make this
         session lose the k-th sample (from 0) it receives on ``topic`` when it is ``node``'s,
         as a transport that loses a message would."""
-        for entry in filter(None, (spec if spec is not None else os.environ.get(FAULT_ENV, "")).split(",")):
+        for entry in filter(None, os.environ.get(FAULT_ENV, "").split(",")):
             who, topic, k = entry.rsplit(":", 2) if entry.count(":") >= 2 else ("", "", "")
             if who == node and k.isdigit():
                 self._drops.setdefault(topic, set()).add(int(k))
