@@ -58,6 +58,11 @@ class MoveResult(Message):
     goal_id: str
     status: Literal["reached", "unreachable", "in_collision", "timeout", "rejected", "preempted"]
     detail: str = ""
+    failed_at: Literal["", "goal", "path"] = Field("", description="in_collision: the goal posture itself "
+                                                   "collides, or only the way there from where the arm was")
+    lasting: bool = Field(False, description="the failure does not depend on what is mapped (no IK solution, the "
+                          "robot's own body, the site's known floor or bounds): the same view fails again however "
+                          "much more becomes known")
     joints: list[float] = Field(default_factory=list, description="joint positions at the end")
     position_error_m: float | None = None
     rotation_error_rad: float | None = None

@@ -355,7 +355,7 @@ def test_map_collision_occupied_unknown_and_where_the_robot_already_is():
     free_q[0] = 4.0
     assert mc.blocked(free_q, avoid_unknown=True) is None
     hit = mc.blocked(np.stack([free_q, q]), avoid_unknown=False)
-    assert hit is not None and hit[0] == 1 and "occupied voxel" in hit[1]
+    assert hit is not None and hit.index == 1 and "occupied voxel" in hit.reason and not hit.lasting
     assert mc.blocked(q, avoid_unknown=False, start=q) is None  # the robot is there already
     assert mc.blocked(q, avoid_unknown=False, here=mc.touched(free_q)) is not None  # elsewhere: it counts
     # a goal posture keeps a clearance: just clear of the block is still too close, farther is not
@@ -368,7 +368,14 @@ def test_map_collision_occupied_unknown_and_where_the_robot_already_is():
     mc.replica.grid.set_values(np.arange(grid.spec.size), unknown)
     mc.replica.grid.known[block] = False
     assert mc.blocked(q, avoid_unknown=False) is None
-    assert "unknown voxel" in mc.blocked(q, avoid_unknown=True)[1]
+    hit = mc.blocked(q, avoid_unknown=True)
+    assert "unknown voxel" in hit.reason and not hit.lasting  # a later look may clear it
+    # the body past the site's bounds (the arm reaching beyond the track's end): never to be seen
+    beyond = q.copy()
+    beyond[0] = 6.75
+    hit = mc.blocked(beyond, avoid_unknown=True)
+    assert hit is not None and hit.lasting and "outside the site's bounds" in hit.reason
+    assert mc.blocked(beyond, avoid_unknown=False) is None  # scanning: the unknown does not block
 
 
 def _corner_patches() -> list[Patch]:
@@ -420,8 +427,10 @@ def test_a_scan_view_whose_way_collides_is_tried_once_more_after_the_others():
                         {"patch": 0, "index": i}) for i in range(3)]
     scanner.record = [scanner._view(i, v, "planned") for i, v in enumerate(views)]
     scanner.plan = list(views[1:])
-    path = MoveResult(goal_id="g", status="in_collision", detail="path collides at t=0.30 s with the map: x")
-    goal = MoveResult(goal_id="g", status="in_collision", detail="goal posture collides with the map: x")
+    path = MoveResult(goal_id="g", status="in_collision", detail="path collides at t=0.30 s with the map: x",
+                      failed_at="path")
+    goal = MoveResult(goal_id="g", status="in_collision", detail="goal posture collides with the map: x",
+                      failed_at="goal")
 
     scanner.view_failed(views[0], path)
     assert [v.label for v in scanner.plan] == ["v1", "v2", "v0"] and scanner.record[0].status == "planned"
@@ -431,3 +440,28 @@ def test_a_scan_view_whose_way_collides_is_tried_once_more_after_the_others():
     scanner.view_failed(views[1], goal)
     assert len(scanner.plan) == 3 and scanner.record[1].status == "skipped"
     assert scanner.published[-1].views[0].status == "skipped"
+
+
+def test_a_view_failing_for_good_stays_set_aside_when_the_explorer_comes_back():
+    """A frontier the arm could not look at because of the map is tried again once the sensor has
+    moved on (more may be known then); one it could not look at for a lasting reason (past the
+    site's bounds, no IK, its own body) stays set aside whenever the sensor is back there."""
+    from components.exploration.node import Explorer
+    from components.planning.stage import ViewChoice
+    from schemas.robot import MoveResult
+
+    explorer = Explorer.__new__(Explorer)  # the planner's bookkeeping only: no bus
+    explorer.config = Explorer.Config()
+    explorer.aside, explorer.futile, explorer.seen_in_vain = [], [], []
+    here, away = np.array([5.6, 0.0, 1.5]), np.array([4.0, 0.0, 1.5])
+    explorer.sensor_pose = {"kinect": np.eye(4)}
+    explorer.sensor_pose["kinect"][:3, 3] = here
+    unknown_ahead, past_the_end = np.array([5.5, 1.2, 1.0]), np.array([6.7, 0.3, 1.8])
+    for target, lasting in ((unknown_ahead, False), (past_the_end, True)):
+        view = ViewChoice(here, np.eye(3), ["kinect"], "kinect_optical", "f", {"target": target})
+        explorer.view_failed(view, MoveResult(goal_id="g", status="in_collision", failed_at="goal", lasting=lasting,
+                                              detail="goal posture collides with the map: ..."))
+    assert len(explorer.set_aside(here)) == 2
+    assert len(explorer.set_aside(away)) == 0  # elsewhere both may be tried
+    back = explorer.set_aside(here + [0.05, 0, 0])
+    assert len(back) == 1 and np.allclose(back[0], past_the_end)  # the map-dependent one is tried again

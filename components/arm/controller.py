@@ -23,7 +23,7 @@ from pydantic import Field
 
 from components.arm.collision import CollisionChecker, site_obstacles
 from components.arm.kinematics import Kinematics
-from components.arm.map_collision import MapCollision
+from components.arm.map_collision import Blocked, MapCollision
 from components.arm.rrt import rrt_connect
 from components.arm.trajectory import Limits, Planner, SampledTrajectory, TrajectoryError
 from components.robot import JOINTS
@@ -157,11 +157,12 @@ class ArmController(Node):
         if goal.joints is not None:
             q = np.array(goal.joints, float)
             if not self.kin.within_limits(q):
-                return self._result(goal, "unreachable", "joint target outside the joint limits")
+                return self._result(goal, "unreachable", "joint target outside the joint limits", lasting=True)
             candidates = [q]
         else:
             candidates = None
         collision, best, at, here = None, None, None, None
+        failed_at, transient = "", False  # transient: some attempt failed only on what is mapped so far
         if candidates:
             attempts = [(0, 0.0)]
         elif goal.free_roll:  # every roll from the arm's posture, then fresh seeds
@@ -183,15 +184,17 @@ class ArmController(Node):
             contacts = self.collisions.contacts(q_goal)
             if contacts:
                 collision = "goal posture collides: " + ", ".join(f"{c.a}~{c.b}" for c in contacts[:3])
+                failed_at = failed_at or "goal"
                 continue
             if at is None:  # where the body is now (once per plan: each costs milliseconds)
                 at, here = self.map.touched(q_from), self.map.touched(q_from, grow=1)
             in_map = self.map.blocked(q_goal, goal.avoid_unknown, here=at)
             if in_map is None:
                 close = self.map.too_close(q_goal, here)
-                in_map = None if close is None else (0, close)
+                in_map = None if close is None else Blocked(0, close)
             if in_map is not None:
-                collision = f"goal posture collides with the {in_map[1]}"
+                collision = f"goal posture collides with the {in_map.reason}"
+                failed_at, transient = failed_at or "goal", transient or not in_map.lasting
                 continue
             routes = self._routes(q_from, q_goal, goal.frame)
             # a path may pass through the voxels next to where the body is now (``here``: an obstacle
@@ -213,17 +216,19 @@ class ArmController(Node):
                     in_map = self.map.blocked(samples, goal.avoid_unknown, here=here)
                     if in_map is None:
                         return q_goal, traj, target
-                    collision = f"path collides at t={in_map[0] * self.config.check_every * self.config.dt_s:.2f} s " \
-                                f"with the {in_map[1]}"
+                    collision = f"path collides at t={in_map.index * self.config.check_every * self.config.dt_s:.2f}" \
+                                f" s with the {in_map.reason}"
+                    failed_at, transient = "path", True  # the way depends on where the arm is
                     continue
                 i, contacts = hit
                 collision = (f"path collides at t={i * self.config.check_every * self.config.dt_s:.2f} s:"
                              f" {contacts[0].a}~{contacts[0].b}")
+                failed_at, transient = "path", True
         if collision is not None:
-            return self._result(goal, "in_collision", collision)
+            return self._result(goal, "in_collision", collision, failed_at=failed_at, lasting=not transient)
         return self._result(goal, "unreachable", f"no IK solution (best: {best.position_error_m * 1000:.1f} mm,"
                             f" {np.degrees(best.rotation_error_rad):.2f} deg off)", q=best.q,
-                            perr=best.position_error_m, rerr=best.rotation_error_rad)
+                            perr=best.position_error_m, rerr=best.rotation_error_rad, lasting=True)
 
     def _routes(self, q_from: np.ndarray, q_goal: np.ndarray, frame: str):
         """The simple routes, in order (yielded: the later ones cost an IK each, computed only when
@@ -290,9 +295,11 @@ class ArmController(Node):
         err = self.kin.fk(q, frame).actInv(wanted)
         return float(np.linalg.norm(err.translation)), float(np.linalg.norm(pin.log3(err.rotation)))
 
-    def _result(self, goal: MoveGoal, status: str, detail: str = "", q=None, perr=None, rerr=None, duration=0.0) -> None:
+    def _result(self, goal: MoveGoal, status: str, detail: str = "", q=None, perr=None, rerr=None, duration=0.0,
+                failed_at: str = "", lasting: bool = False) -> None:
         if status not in ("reached", "preempted"):
             self.log(f"goal {goal.goal_id!r}: {status}: {detail}", "warning")
         self.publish("result", MoveResult(header=Header(), goal_id=goal.goal_id, status=status, detail=detail,
+                                          failed_at=failed_at, lasting=lasting,
                                           joints=[] if q is None else [float(v) for v in q],
                                           position_error_m=perr, rotation_error_rad=rerr, duration_s=duration))

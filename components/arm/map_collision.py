@@ -3,9 +3,12 @@
 A configuration collides when a sample of the robot's body (``body.RobotBody``, its collision
 solids' surfaces, grown by a margin) falls in an occupied voxel, or, while exploring
 (``avoid_unknown``), in one nobody has seen yet: the unknown is treated as occupied, since a real
-robot cannot know what it would hit there. Samples outside the mapped box count as unknown.
+robot cannot know what it would hit there. Samples outside the mapped box (the site's bounds, given
+by the mission) count as unknown that will never be seen: ``Blocked.lasting``.
 """
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -15,6 +18,16 @@ from components.mapping.grid import OCCUPIED, UNKNOWN
 from components.mapping.replica import MapReplica
 from schemas.map import MapInfo
 from schemas.sensors import PointCloud
+
+
+@dataclass(frozen=True)
+class Blocked:
+    """The first configuration of a path in collision with the map (its index), and why; ``lasting``
+    when the body leaves the site's bounds there (no later map will clear that)."""
+
+    index: int
+    reason: str
+    lasting: bool = False
 
 
 class MapCollision:
@@ -73,8 +86,8 @@ class MapCollision:
         return None
 
     def blocked(self, path: np.ndarray, avoid_unknown: bool, start: np.ndarray | None = None,
-                here: np.ndarray | None = None) -> tuple[int, str] | None:
-        """The first configuration of ``path`` (k, 7) in collision with the map, and why; None: free.
+                here: np.ndarray | None = None) -> Blocked | None:
+        """The first configuration of ``path`` (k, 7) in collision with the map; None: free.
         Voxels the body is in at ``start`` (where the arm is now) do not count: the robot is there,
         so whatever the map says of them, moving out of them is safe."""
         if self.replica is None:
@@ -93,8 +106,11 @@ class MapCollision:
                 pos = np.minimum(np.searchsorted(here, flat), len(here) - 1)
                 bad[np.flatnonzero(inside)[here[pos] == flat]] = False
             if bad.any():
-                k = int(np.argmax(bad))
+                outside = ~inside & bad
+                k = int(np.argmax(outside)) if outside.any() else int(np.argmax(bad))
                 p = pts[k]
+                if outside.any():
+                    return Blocked(i, f"map: outside the site's bounds at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})", True)
                 what = "occupied" if state[k] == OCCUPIED else "unknown"
-                return i, f"map: {what} voxel at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
+                return Blocked(i, f"map: {what} voxel at ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})")
         return None

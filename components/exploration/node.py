@@ -7,8 +7,10 @@ clusters them, scores candidate cells of every cluster with the paper's informat
 (unknown share of a sphere of radius R around the cell, over its distance from the sensor), moves
 the sensor ``step_m`` (paper: 30 mm) towards the best and looks at it (the arm controller finds an
 IK solution that is collision-free against the map, the unknown treated as occupied). A frontier
-it cannot look at from here is set aside until the sensor has moved on (``retry_after_m``). The
-stage ends when no frontier is left that it can look at, or on its budget.
+it cannot look at from here is set aside until the sensor has moved on (``retry_after_m``); when the
+arm says the failure is ``lasting`` (no IK, its own body, the site's floor or bounds: seed 3 spent 33
+goals on postures reaching past the site's end), it stays set aside whenever the sensor is back
+there. The stage ends when no frontier is left that it can look at, or on its budget.
 """
 from __future__ import annotations
 
@@ -52,6 +54,7 @@ class Explorer(StagePlanner):
     def stage_setup(self) -> None:
         self.frontiers: FrontierMap | None = None
         self.aside: list[tuple[np.ndarray, np.ndarray]] = []  # (cells' centres, sensor position then)
+        self.futile: list[tuple[np.ndarray, np.ndarray]] = []  # the same, for lasting failures: kept
         self.seen_in_vain: list[np.ndarray] = []  # targets looked at that stayed frontiers: unobservable
         self.known_history: list[float] = []
 
@@ -86,8 +89,6 @@ class Explorer(StagePlanner):
         cells = self.frontiers.cells
         header = Header(stamp_ns=self.now(), frame_id="world")
         self.publish("frontiers", voxel_cloud(spec.centers(cells), header=header))
-        self.aside = [(c, at) for c, at in self.aside if np.linalg.norm(p0 - at) < self.config.retry_after_m]
-        vain = [c[None] for c in self.seen_in_vain]
         found = clusters(spec, cells, self.config.min_cluster_voxels)
         self.n_clusters = len(found)
         candidates = []
@@ -99,8 +100,8 @@ class Explorer(StagePlanner):
             return None
         cand = np.concatenate(candidates)
         centres = spec.centers(cand)
-        if self.aside or vain:
-            aside = np.vstack([c for c, _ in self.aside] + vain)
+        aside = self.set_aside(p0)
+        if len(aside):
             near = np.min(np.linalg.norm(centres[:, None] - aside[None], axis=2), axis=1)
             keep = near > self.config.set_aside_radius_m
             cand, centres = cand[keep], centres[keep]
@@ -135,9 +136,20 @@ class Explorer(StagePlanner):
         if len(cell) and self.frontiers.mask[cell[0]] and (in_range or view.extra.get("far")):
             self.seen_in_vain.append(view.extra["target"])
 
+    def set_aside(self, p0: np.ndarray) -> np.ndarray:
+        """Targets not to look at from ``p0``, (k, 3): those seen in vain; those that failed from
+        near here (a failure that depends on the map is forgotten once the sensor has moved on,
+        since it will come back with more of the map known; a lasting one is kept)."""
+        near = self.config.retry_after_m
+        self.aside = [(c, at) for c, at in self.aside if np.linalg.norm(p0 - at) < near]
+        rows = [c[None] for c in self.seen_in_vain] + [c for c, _ in self.aside]
+        rows += [c for c, at in self.futile if np.linalg.norm(p0 - at) < near]
+        return np.vstack(rows) if rows else np.zeros((0, 3))
+
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
         if "target" in view.extra:
-            self.aside.append((view.extra["target"][None], self._sensor_position()))
+            (self.futile if result.lasting else self.aside).append((view.extra["target"][None],
+                                                                    self._sensor_position()))
 
     def status_extra(self) -> dict:
         if self.frontiers is None:

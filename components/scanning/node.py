@@ -244,7 +244,7 @@ class Scanner(StagePlanner):
         the others: from another posture the way differs (seed 7's close scan lost three views low
         on wall_b, each coming round the corner from wall_a's, and a crack with them)."""
         why = f"{result.status}: {result.detail[:80]}"
-        if result.status == "in_collision" and result.detail.startswith("path") and not view.extra.get("retried"):
+        if result.failed_at == "path" and not view.extra.get("retried"):
             self._mark(view, "planned", f"retried after the others ({why})")
             self.plan.append(ViewChoice(view.position, view.rotation, view.sensors, view.frame, view.label,
                                         {**view.extra, "retried": True}, view.free_roll))
