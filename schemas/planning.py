@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+import numpy as np
+
 from pydantic import BaseModel, ConfigDict, Field
 
 from schemas.message import Message
@@ -58,6 +60,14 @@ class Patch(BaseModel):
         return cls(id=i, normal=tuple(n.tolist()), d=float(-n @ c), centroid_m=tuple(c.tolist()),
                    axis_u=tuple(face.e_s.tolist()), axis_v=(0.0, 0.0, 1.0), extent_u_m=(-half_u, half_u),
                    extent_v_m=(-half_v, half_v), area_m2=face.length_m * face.height_m, points=0, vertical=True)
+
+    def distance_m(self, points) -> np.ndarray:
+        """Distance of each point (n, 3) to the patch's rectangle (its plane within its extents)."""
+        rel = np.atleast_2d(np.asarray(points, float)) - np.array(self.centroid_m)
+        a, b = rel @ np.array(self.axis_u), rel @ np.array(self.axis_v)
+        da = a - np.clip(a, *self.extent_u_m)
+        db = b - np.clip(b, *self.extent_v_m)
+        return np.sqrt(da ** 2 + db ** 2 + (rel @ np.array(self.normal)) ** 2)
 
     @classmethod
     def of_site(cls, site) -> list["Patch"]:

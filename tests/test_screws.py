@@ -169,3 +169,29 @@ def test_sightings_of_one_screw_merge_and_a_mark_seen_mostly_as_not_a_screw_is_d
     assert np.allclose(d[0].position_m, (2.0015, 1.6005, 1.001)) and d[0].position_std_mm < 3
     assert [x.accepted for x in d] == [True, True, False, False]  # (0.8 + 0.1 + 0.15) / 3 < 0.5
     assert [x.id for x in d] == ["screw_det_000", "screw_det_001", "screw_det_002", "screw_det_003"]
+
+
+def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the_corner():
+    """Board readings go along the wall, but for a screw 14 mm from an inside corner one of them
+    would land on the corner (seed 3's screw_22 and _23 read recessed so): they go up and down
+    the wall instead; the same screw mid-wall, or with no other surface known, reads along it."""
+    from components.screws.checker import ScrewChecker
+    from schemas.planning import Patch
+
+    wall_a = Patch(id=0, normal=(0.0, -1.0, 0.0), d=1.594, centroid_m=(2.8, 1.594, 1.3), axis_u=(1.0, 0.0, 0.0),
+                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.8, 0.8), extent_v_m=(-1.3, 1.3), area_m2=4.2, points=0,
+                   vertical=True)
+    wall_b = Patch(id=1, normal=(-1.0, 0.0, 0.0), d=3.6, centroid_m=(3.6, 1.1, 1.3), axis_u=(0.0, 1.0, 0.0),
+                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.49, 0.49), extent_v_m=(-1.3, 1.3), area_m2=2.5, points=0,
+                   vertical=True)
+    checker = ScrewChecker.__new__(ScrewChecker)  # the planner's geometry only: no bus
+    checker.config = ScrewChecker.Config()
+    checker.all_patches, checker.patches = [wall_a, wall_b], [wall_a, wall_b]
+    by_the_corner, mid_wall = np.array([3.6, 1.58, 0.71]), np.array([3.6, 1.1, 0.71])
+    assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_v)
+    assert np.allclose(checker._beside_axis(mid_wall, wall_b), wall_b.axis_u)
+    checker.all_patches = checker.patches = [wall_b]
+    assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_u)
+    # the distance to a patch is to its rectangle, not its infinite plane
+    assert wall_a.distance_m([[3.6, 1.58, 0.71]])[0] == pytest.approx(0.014, abs=1e-9)
+    assert wall_a.distance_m([[4.0, 1.594, 0.71]])[0] == pytest.approx(0.4, abs=1e-9)

@@ -2,7 +2,8 @@
 
 After the scan (the sequencer starts it), for each accepted screw in a short order (``tour``) the
 arm puts ``lrf_0``'s beam square onto the head from ``standoff_m``, then ``beside_m`` to either
-side of it along the wall (``laser``: the protrusion and the state); where the square view cannot be
+side of it along the wall, or up and down it where a side reading would come near another surface
+(``laser``: the protrusion and the state); where the square view cannot be
 taken (an inside corner, the floor below), the beam comes from the side or from above. The wall's normal and its
 along-axis come from the chosen patch nearest the screw (the segmenter's), or from the drawn
 surface (``site.nominal_surfaces``) in a mission without segmentation. A screw whose readings are missing (no
@@ -47,6 +48,8 @@ class ScrewChecker(StagePlanner):
                         "are for a screw a few cm from an inside corner, where the kit would touch the "
                         "other wall (the map's 5 cm voxels and the arm's clearance put it ~8 cm nearer)")
         beside_m: float = Field(0.015, gt=0.006, description="the board readings, this far to each side")
+        corner_clearance_m: float = Field(0.01, ge=0, description="a board reading nearer another surface than "
+                                          "this (an inside corner) is taken up and down the wall instead")
         loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
         recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
         max_views: int = Field(400, ge=1)
@@ -124,7 +127,7 @@ class ScrewChecker(StagePlanner):
         """The beam square onto screw ``i``'s head and ``OFFSETS`` beside it."""
         c = self.config
         head = np.array(self.checked[i].position_m)
-        n, u = np.array(wall.normal), np.array(wall.axis_u)
+        n, u = np.array(wall.normal), self._beside_axis(head, wall)
         views = []
         for side in SIDES:
             target = head + OFFSETS[side] * c.beside_m * u
@@ -137,6 +140,27 @@ class ScrewChecker(StagePlanner):
                                     position_m=tuple(eye.tolist()), orientation_xyzw=quat_xyzw(view.rotation),
                                     status="planned", detail=view.label))
         return views
+
+    def _beside_axis(self, head: np.ndarray, wall: Patch) -> np.ndarray:
+        """Along the wall (its u) unless a board reading there comes within ``corner_clearance_m`` of
+        another surface: seed 3's screw_22 and _23, 14 mm from the inside corner, read recessed with
+        one reading on the corner. Then whichever of u and v (up the wall) keeps its readings farther
+        from the other surfaces (coplanar pieces of the same wall do not count)."""
+        c = self.config
+        n = np.array(wall.normal)
+        others = [p for p in self.sight_surfaces() if p.id != wall.id and abs(float(np.dot(p.normal, n))) < 0.94]
+        axes = [np.array(wall.axis_u), np.array(wall.axis_v)]
+        if not others:
+            return axes[0]
+
+        def clearance(axis: np.ndarray) -> float:
+            readings = head + np.outer([-1.0, 1.0], c.beside_m * axis)
+            return min(float(p.distance_m(readings).min()) for p in others)
+
+        along = clearance(axes[0])
+        if along >= c.corner_clearance_m:
+            return axes[0]
+        return axes[1] if clearance(axes[1]) > along else axes[0]
 
     def next_view(self) -> ViewChoice | None:
         if self.plan:
