@@ -204,3 +204,32 @@ def test_relief_finds_a_screw_head_standing_out_and_nothing_on_a_plane():
     head[(u - 320) ** 2 + (v - 180) ** 2 <= 5 ** 2] -= 0.003  # 3 mm proud, 8.5 mm across at 0.38 m
     r = depth_residual(head, K, ReliefConfig())
     assert r[180, 320] == pytest.approx(3.0, abs=0.6)
+
+
+def test_a_walls_edge_its_flying_pixels_and_a_step_across_the_frame_corner_give_no_relief():
+    """A board's free edge (missing depth beyond, three flying pixels ~40 mm deep along it, as on
+    seed 3's wall_b) and an 18 mm step across a frame's corner: without ``steps`` both read as
+    sharp depth changes beside them; with it, nothing beyond 2 mm is left there. A loose screw's
+    head (4 mm proud) is no step and keeps its relief; a plain frame has no steps at all."""
+    from components.anomalies.creases import steps
+
+    K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
+    rng = np.random.default_rng(2)
+    v, u = np.mgrid[0:360, 0:640]
+    plane = 0.389 + 0.0003 * (v - 180) / 10 + rng.normal(0, 0.0003, (360, 640))
+    assert not steps(plane, K, margin_mm=35).any()
+    edge = plane.copy()
+    edge[:, 622:] = 0.0  # beyond the board's edge: too far, cut
+    for c, dz in ((622, 0.032), (624, 0.001), (626, 0.067)):
+        edge[:, c] = plane[:, c] + dz  # flying pixels, mixed depths at the edge
+    edge[v + (639 - u) < 40] += 0.018  # the far surface across the frame's top-right corner
+    head = (u - 300) ** 2 + (v - 180) ** 2 <= 5 ** 2
+    edge[head] -= 0.004
+    cfg = ReliefConfig()
+    plain = depth_residual(edge, K, cfg)
+    off = steps(edge, K, cfg.step_mm, margin_mm=cfg.corner_margin_mm)
+    kept = depth_residual(np.where(off, 0.0, edge), K, cfg)
+    beside_edge, beside_corner = (u > 590) & (u < 622), (v + (639 - u) >= 40) & (v + (639 - u) < 60)
+    assert np.abs(plain[beside_edge]).max() > 2.0 and np.abs(plain[beside_corner]).max() > 2.0  # what it tells apart
+    assert np.abs(kept[beside_edge | beside_corner]).max() < 2.0
+    assert not off[head].any() and kept[180, 300] == pytest.approx(4.0, abs=0.8)

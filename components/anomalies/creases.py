@@ -1,6 +1,7 @@
 """Where a frame does not show the wall it is looking at: the other wall of an inside corner, the
-floor. From the depth alone: the surface normals of the smoothed depth, and the large pieces of
-surface facing away from the camera, with a margin around them."""
+floor (``creases``: the large pieces of surface facing away from the camera, from the normals of
+the smoothed depth), and the long depth steps of a board's free edge or an occluding box's outline
+(``steps``); each with a margin around it. From the depth alone."""
 from __future__ import annotations
 
 import cv2
@@ -37,6 +38,43 @@ def creases(depth: np.ndarray, K: np.ndarray, max_angle_deg: float = 45.0, margi
         return away
     r = max(1, int(round(margin_mm / px_mm)))
     return cv2.dilate(away.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+
+
+def steps(depth: np.ndarray, K: np.ndarray, step_mm: float = 6.0, min_mm: float = 30.0,
+          margin_mm: float = 15.0, rim_px: int = 2) -> np.ndarray:
+    """Depth that is no wall to measure relief on: every pixel differing from a neighbour by more
+    than ``step_mm`` (flying pixels, mixed depths at an edge), the ``rim_px`` next to missing depth
+    (where they live: seed 3's wall_b edge had three in a row, ~40 mm deep, that pulled the smooth
+    surface of the millimetres beside them down by 2 mm, a 165 mm2 false 3-D defect), and within
+    ``margin_mm`` of a step running ``min_mm`` or more, or on beyond the frame's edge (a board's free
+    edge with the frame behind it, an occluding box's outline; seed 3: an 18 mm step across a close
+    frame's corner gave a 51 mm2 false 3-D defect). A screw head's rim, a few mm high and 8.5 mm
+    across, is no step."""
+    valid = depth > 0
+    if not valid.any():
+        return valid
+    z = depth.astype(np.float32)
+    square = np.ones((3, 3), np.uint8)
+    high = cv2.dilate(np.where(valid, z, 0.0).astype(np.float32), square)
+    low = cv2.erode(np.where(valid, z, np.float32(1e6)).astype(np.float32), square)
+    jump = valid & ((high - z > step_mm / 1000) | (z - low > step_mm / 1000))
+    rim = valid & (cv2.erode(valid.astype(np.uint8), np.ones((2 * rim_px + 1,) * 2, np.uint8),
+                             borderValue=1) == 0)
+    out = jump | rim
+    if not jump.any():
+        return out
+    px_mm = 1000 * float(np.median(depth[valid])) / K[0, 0]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(jump.astype(np.uint8), connectivity=8)
+    extent = np.maximum(stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]) * px_mm
+    x0, y0 = stats[1:, cv2.CC_STAT_LEFT], stats[1:, cv2.CC_STAT_TOP]
+    x1, y1 = x0 + stats[1:, cv2.CC_STAT_WIDTH], y0 + stats[1:, cv2.CC_STAT_HEIGHT]
+    h, w = depth.shape
+    cut = (x0 == 0) | (y0 == 0) | (x1 == w) | (y1 == h)  # the frame's edge cuts it: it goes on beyond
+    long = np.isin(labels, np.flatnonzero((extent >= min_mm) | cut) + 1)
+    if long.any():
+        r = max(1, int(round(margin_mm / px_mm)))
+        out |= cv2.dilate(long.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1,) * 2)) > 0
+    return out
 
 
 def facing(depth: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray, pixel: np.ndarray) -> np.ndarray:

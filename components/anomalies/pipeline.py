@@ -16,7 +16,7 @@ from components.anomalies.edges import EdgeConfig, Regions, detect
 from components.anomalies.fusion import FusionConfig
 from components.anomalies.relief import ReliefConfig, depth_residual
 from components.sensing.depth import fused_depth
-from components.anomalies.creases import creases
+from components.anomalies.creases import creases, steps
 from components.anomalies.grid import Surface
 from components.anomalies.merge import SurfaceVotes
 from schemas.inspection import AnomalyDetections
@@ -50,9 +50,11 @@ class AnomalyPipeline:
         fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m)
         off_wall = creases(fused, K)
         regions = detect(rgb, fused, K, self.config.edges, exclude=off_wall)
-        # stereo rounds an inside corner over its matching window: the 3-D evidence keeps farther off
-        near_corner = creases(fused, K, margin_mm=self.config.relief.corner_margin_mm)
-        residual = depth_residual(np.where(near_corner, 0.0, fused), K, self.config.relief)
+        # stereo rounds an inside corner over its matching window, and a wall's free edge or an
+        # occluder's outline is a step of its own: the 3-D evidence keeps farther off both
+        margin = self.config.relief.corner_margin_mm
+        off = creases(fused, K, margin_mm=margin) | steps(fused, K, self.config.relief.step_mm, margin_mm=margin)
+        residual = depth_residual(np.where(off, 0.0, fused), K, self.config.relief)
         self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
                        regions.coverage, residual)
         return regions, fused, readings

@@ -25,7 +25,9 @@ class ReliefConfig(BaseModel):
                                 "its matching window wide, reach 10-20 mm2 beyond 2 mm on seed 7's plain board "
                                 "(three false 3-D defects at 8 mm2); a screw head 8.5 mm across is 57 mm2")
     corner_margin_mm: float = Field(35.0, ge=0, description="no 3-D evidence this near an inside corner (stereo "
-                                    "rounds it off over its matching window)")
+                                    "rounds it off over its matching window) or a long depth step")
+    step_mm: float = Field(6.0, gt=0, description="a jump between neighbouring pixels beyond this, running 30 mm or "
+                           "more, is a surface's edge, not a defect (a loose screw's head stands 2.5-5 mm proud)")
 
 
 def depth_residual(fused: np.ndarray, K: np.ndarray, cfg: ReliefConfig) -> np.ndarray:
