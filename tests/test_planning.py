@@ -4,6 +4,8 @@ go through what the map says is occupied."""
 import itertools
 import json
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -465,3 +467,18 @@ def test_a_view_failing_for_good_stays_set_aside_when_the_explorer_comes_back():
     assert len(explorer.set_aside(away)) == 0  # elsewhere both may be tried
     back = explorer.set_aside(here + [0.05, 0, 0])
     assert len(back) == 1 and np.allclose(back[0], past_the_end)  # the map-dependent one is tried again
+    # a travel along the track whose posture fails for good there (it reached past the site's end
+    # on seed 3, 33 times) is not taken there again: the sensor steps towards the frontier instead
+    explorer.config = Explorer.Config(travel_posture=[0.0, -0.3, 0.6, 0.0, 0.9, 0.0])
+    explorer.mission = SimpleNamespace(site=SimpleNamespace(track=SimpleNamespace(length_m=5.8)))
+    explorer.last_joints, explorer.no_travel = [1.0] + [0.0] * 6, []
+    far = np.array([6.6, 0.5, 1.0])
+    ride = explorer.travel(far, dist=5.0)
+    assert ride is not None and ride.joints[0] == pytest.approx(5.8)
+    assert explorer.travel(far, dist=2.0) is None  # near enough to look at
+    explorer.view_failed(ride, MoveResult(goal_id="g", status="in_collision", failed_at="goal", lasting=False,
+                                          detail="goal posture collides with the map: unknown voxel"))
+    assert explorer.travel(far, dist=5.0) is not None  # the map may clear: ride there again later
+    explorer.view_failed(ride, MoveResult(goal_id="g", status="in_collision", failed_at="goal", lasting=True,
+                                          detail="goal posture collides with the map: outside the site's bounds"))
+    assert explorer.travel(far, dist=5.0) is None and explorer.travel(np.array([3.0, 0.5, 1.0]), dist=5.0) is not None

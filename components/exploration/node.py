@@ -10,7 +10,8 @@ IK solution that is collision-free against the map, the unknown treated as occup
 it cannot look at from here is set aside until the sensor has moved on (``retry_after_m``); when the
 arm says the failure is ``lasting`` (no IK, its own body, the site's floor or bounds: seed 3 spent 33
 goals on postures reaching past the site's end), it stays set aside whenever the sensor is back
-there. The stage ends when no frontier is left that it can look at, or on its budget.
+there; a travel posture that fails for good at a track position is not taken there again (the
+sensor steps towards the frontier instead: seed 3's travel to the track's end reached past the site). The stage ends when no frontier is left that it can look at, or on its budget.
 """
 from __future__ import annotations
 
@@ -55,6 +56,7 @@ class Explorer(StagePlanner):
         self.frontiers: FrontierMap | None = None
         self.aside: list[tuple[np.ndarray, np.ndarray]] = []  # (cells' centres, sensor position then)
         self.futile: list[tuple[np.ndarray, np.ndarray]] = []  # the same, for lasting failures: kept
+        self.no_travel: list[float] = []  # track positions the travel posture cannot be taken at
         self.seen_in_vain: list[np.ndarray] = []  # targets looked at that stayed frontiers: unobservable
         self.known_history: list[float] = []
 
@@ -114,17 +116,27 @@ class Explorer(StagePlanner):
         self.publish("target", voxel_cloud(target[None], header=header))
         direction = target - p0
         dist = float(np.linalg.norm(direction))
-        x = float(np.clip(target[0], 0.0, self.mission.site.track.length_m))
-        # already as near as the track goes (a travel would not move): step towards it instead
-        arrived = bool(self.last_joints) and abs(x - self.last_joints[0]) < c.step_m
-        if dist > c.view_range_m and c.travel_posture is not None and not arrived:
-            # too far to resolve by looking: ride the track there with the arm in its travel posture
-            return ViewChoice(None, None, ["kinect"], None, f"travel to x={x:.2f}", {"target": target},
-                              joints=np.array([x, *c.travel_posture]))
+        travel = self.travel(target, dist)
+        if travel is not None:  # too far to resolve by looking: ride the track there, arm in its travel posture
+            return travel
         step = min(c.step_m, max(dist - 0.5, 0.0))  # not closer than the Kinect's 0.5 m minimum
         eye = p0 + (direction / dist) * step if dist > 1e-9 else p0
         return ViewChoice(eye, look_at(eye, target), ["kinect"], SENSOR_FRAME, f"frontier {int(cand[best])}",
                           {"target": target, "gain": float(gain[best]), "far": dist > c.view_range_m}, free_roll=True)
+
+    def travel(self, target: np.ndarray, dist: float) -> ViewChoice | None:
+        """The ride along the track towards a frontier farther than ``view_range_m``; None: step
+        towards it instead (no travel posture; already as near as the track goes, so a travel would
+        not move; or the travel posture failed for good at that track position)."""
+        c = self.config
+        if dist <= c.view_range_m or c.travel_posture is None:
+            return None
+        x = float(np.clip(target[0], 0.0, self.mission.site.track.length_m))
+        arrived = bool(self.last_joints) and abs(x - self.last_joints[0]) < c.step_m
+        if arrived or any(abs(x - bad) < c.step_m for bad in self.no_travel):
+            return None
+        return ViewChoice(None, None, ["kinect"], None, f"travel to x={x:.2f}", {"target": target},
+                          joints=np.array([x, *c.travel_posture]))
 
     def view_captured(self, view: ViewChoice, info) -> None:
         """Looked straight at it, and it is still a frontier: whatever is unknown there cannot be seen."""
@@ -147,6 +159,9 @@ class Explorer(StagePlanner):
         return np.vstack(rows) if rows else np.zeros((0, 3))
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
+        if view.joints is not None and result.lasting:  # the travel posture itself, wherever the sensor is
+            self.no_travel.append(float(view.joints[0]))
+            return
         if "target" in view.extra:
             (self.futile if result.lasting else self.aside).append((view.extra["target"][None],
                                                                     self._sensor_position()))
