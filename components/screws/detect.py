@@ -1,6 +1,6 @@
 """One D415 frame to screw sightings: Hough candidates, metric crops, the CNN, lifted to the world.
 
-A sighting keeps the CNN's probability even when it is low (above ``keep``), so that merging
+A sighting keeps the CNN's probability even when it is low (above ``keep``, by default 0), so that merging
 across views (``merge``) can weigh a mark seen as a screw in one frame against the frames that saw
 it as something else.
 """
@@ -42,7 +42,7 @@ def lift(pixels: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, wo
 
 class FrameDetector:
     def __init__(self, weights: Path = WEIGHTS_DIR / "screw_cnn.pt", hough: HoughConfig = HoughConfig(),
-                 keep: float = 0.1, threads: int = 1):
+                 keep: float = 0.0, threads: int = 1):
         torch.set_num_threads(threads)
         self.model = load(weights)
         self.hough, self.keep = hough, keep

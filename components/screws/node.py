@@ -29,7 +29,9 @@ class ScrewDetector(Node):
         sensor: str = "d415"
         weights: Path = Field(WEIGHTS_DIR / "screw_cnn.pt", description="the CNN's weights (qam train screws)")
         hough: HoughConfig = Field(default_factory=HoughConfig)
-        keep: float = Field(0.1, ge=0, le=1, description="sightings below this probability are dropped")
+        keep: float = Field(0.0, ge=0, le=1, description="sightings below this probability are dropped (0: every "
+                            "Hough candidate is a sighting, so the frames that saw a mark as no screw count "
+                            "against it; at 0.1 seed 3 accepted a nail head and a speck from one frame each)")
         threshold: float = Field(0.5, ge=0, le=1, description="a merged detection at or above this is a screw")
         merge_m: float = Field(0.015, gt=0, description="sightings closer than this are one screw")
         max_range_m: float = Field(1.0, gt=0, description="frames whose median depth is farther are not used "
