@@ -172,3 +172,13 @@ def screws_run(tmp_path_factory) -> Path:
     proc = qam("run", str(REPO / "missions" / "screws_small.yaml"), "--out", str(out), timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     return out
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Under pytest-xdist (`scripts/test.sh` runs `-n auto --dist loadgroup`), a module's tests run
+    on one worker, so its module-scoped mission fixture runs once; modules that share the
+    session-scoped ``screws_run`` share a worker too. The missions are lockstep (one node computes
+    at a time), so two workers on two cores nearly halve the wall time."""
+    for item in items:
+        group = "screws_run" if "screws_run" in item.fixturenames else item.module.__name__
+        item.add_marker(pytest.mark.xdist_group(group))
