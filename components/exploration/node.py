@@ -8,10 +8,11 @@ clusters them, scores candidate cells of every cluster with the paper's informat
 the sensor ``step_m`` (paper: 30 mm) towards the best and looks at it (the arm controller finds an
 IK solution that is collision-free against the map, the unknown treated as occupied). A frontier
 it cannot look at from here is set aside until the sensor has moved on (``retry_after_m``); when the
-arm says the failure is ``lasting`` (no IK, its own body, the site's floor or bounds: seed 3 spent 33
-goals on postures reaching past the site's end), it stays set aside whenever the sensor is back
-there; a travel posture that fails for good at a track position is not taken there again (the
-sensor steps towards the frontier instead: seed 3's travel to the track's end reached past the site). The stage ends when no frontier is left that it can look at, or on its budget.
+arm says the failure is ``lasting`` (no IK, its own body, the site's floor or bounds), it stays set
+aside whenever the sensor is back there. A travel posture that fails for good at a track position
+is not taken there again; the sensor steps towards the frontier instead (seed 3 had spent 33 goals
+on the travel to the track's end, whose posture reaches past the site). The stage ends when no
+frontier is left that it can look at, or on its budget.
 """
 from __future__ import annotations
 
