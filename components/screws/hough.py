@@ -17,7 +17,9 @@ class HoughConfig(BaseModel):
     min_radius_of_height: float = Field(1 / 150, gt=0, description="smallest radius as a share of the image height")
     max_radius_factor: float = Field(15.0, ge=1, description="largest radius = this x the smallest")
     canny_high: float = Field(60.0, gt=0, description="the gradient Hough's edge threshold")
-    votes: float = Field(9.0, gt=0, description="accumulator threshold: lower = more candidates")
+    votes: float = Field(7.0, gt=0, description="accumulator threshold: lower = more candidates (9 proposed a "
+                         "true screw in 64-68 % of the frames that saw it; 7 found one to two more screws a run, "
+                         "none false, on four recorded whole missions)")
     min_distance_px: float = Field(6.0, gt=0)
     blur_px: int = Field(3, ge=1, description="Gaussian kernel before the transform (odd)")
     bands: int = Field(4, ge=1, le=8, description="the radius range is searched in this many geometric bands")
