@@ -56,15 +56,15 @@ def test_a_screws_three_readings_are_taken_from_one_posture(screws_run):
     from scipy.spatial.transform import Rotation
 
     truth = {m["capture_id"]: m for m in messages(screws_run, "sim/_truth/captures") if m["sensor"] == "lrf"}
-    normal = np.array([-1.0, 0.0, 0.0])  # leg B's
-    error = []  # how far the believed beam point is off the real one along the wall's normal
+    error = []  # how far the believed beam point is off the real one along the beam (the wall's normal:
+    # leg B's, or leg A's for a screw by the inside corner that the sweep saw obliquely)
     for r in messages(screws_run, "sim/lrf"):
         if r["capture_id"].startswith("screws_") and r["distances_m"][0] > 0:
             t = truth[r["capture_id"]]
             d = r["distances_m"][0]
             believed = np.array(r["origins_m"][0]) + d * np.array(r["directions"][0])
             real = np.array(t["position_m"]) + d * Rotation.from_quat(t["orientation_xyzw"]).as_matrix()[:, 2]
-            error.append(1e3 * normal @ (believed - real))
+            error.append(1e3 * np.array(r["directions"][0]) @ (believed - real))
     views = messages(screws_run, "screw_check/plan")[-1]["views"]
     assert len(error) == len(views) and [v["detail"].split()[-1] for v in views[:3]] == ["head", "left", "right"]
     triplets = np.array(error).reshape(-1, 3)  # every view reached, in plan order (asserted above)
