@@ -152,16 +152,16 @@ class SurfaceVotes:
             out = np.zeros(labels.shape, np.uint16)
             for i in range(1, n):
                 near = labels == i
-                region, area, frames = self._mask(k, surface, near, flagged & near)
-                if area < self.min_area_mm2 or not region.any():
-                    continue
-                rows, cols = np.nonzero(region)
-                if not surface.inside(rows.mean(), cols.mean()):
-                    continue  # past the surface's end: the other wall of a corner, the edge beyond
-                label = int(out.max()) + 1
-                out[region & (out == 0)] = label
-                anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
-                                                self._evidence(k, surface, region, raised)))
+                for region, area, frames in self._pieces(near, *self._mask(k, surface, near, flagged & near)):
+                    if area < self.min_area_mm2:
+                        continue
+                    rows, cols = np.nonzero(region)
+                    if not surface.inside(rows.mean(), cols.mean()):
+                        continue  # past the surface's end: the other wall of a corner, the edge beyond
+                    label = int(out.max()) + 1
+                    out[region & (out == 0)] = label
+                    anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
+                                                    self._evidence(k, surface, region, raised)))
             grids.append(surface.grid())
             masks.append(_png(out))
             seen_out.append(_png((seen > 0).astype(np.uint8)))
@@ -209,19 +209,45 @@ class SurfaceVotes:
         return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,
                 "conflict": conflict, "sources": len(frames) + 1, "accepted": accepted}
 
-    def _mask(self, k: int, surface: Surface, near: np.ndarray, voted: np.ndarray) -> tuple[np.ndarray, float, int]:
+    def _pieces(self, near: np.ndarray, region: np.ndarray, cell_area: np.ndarray, flagging: list[np.ndarray]):
+        """The blended vote's cells, split again into pieces (within ``join_cells`` of each other):
+        the plain vote's candidate can bridge a stain and a separate false patch beside it (seed 3:
+        a 4000 mm² triangle 10 cm from discoloration_00, joined through a few cells the blend then
+        dropped, shifted its centroid by 12 mm), and each piece is an anomaly of its own. A piece's
+        area is that of the candidate's cells nearest it; its frames, those that flagged there."""
+        if not region.any():
+            return []
+        k = np.ones((self.join_cells, self.join_cells), np.uint8)
+        n, pieces = cv2.connectedComponents(cv2.dilate(region.astype(np.uint8), k) & near.astype(np.uint8), connectivity=8)
+        if n == 2:
+            return [(region, float(cell_area[near].sum()), len(flagging))]
+        # every cell of the candidate goes to the piece it is nearest (the dilation reached it first)
+        _, nearest = cv2.distanceTransformWithLabels((pieces == 0).astype(np.uint8), cv2.DIST_L2, 5,
+                                                     labelType=cv2.DIST_LABEL_PIXEL)
+        seed_piece = np.zeros(int(nearest.max()) + 1, np.int32)
+        seed_piece[nearest[pieces > 0]] = pieces[pieces > 0]
+        owner = np.where(pieces > 0, pieces, seed_piece[nearest])
+        out = []
+        for i in range(1, n):
+            zone = near & (owner == i)
+            cells = np.flatnonzero(zone.ravel())
+            out.append((region & zone, float(cell_area[zone].sum()), sum(bool(np.isin(cells, f).any()) for f in flagging)))
+        return out
+
+    def _mask(self, k: int, surface: Surface, near: np.ndarray, voted: np.ndarray) -> tuple[np.ndarray, np.ndarray, list]:
         """An anomaly's cells and area (mm², from the depth and intrinsics of the frames' pixels),
         blended: each cell near it is the frames' vote, each frame weighted by how near its optical
         axis it saw the cell (``feather_m``: near a frame's edge an anomaly is cut and its outline
         least sure), and its area the same weighting, and the frames' light, of their flagged wall
-        area there. The plain vote only said where to look."""
+        area there. The plain vote only said where to look. Returns the cells, each cell's area
+        (mm², over ``near``) and the flagged cells of each frame that flagged some of ``near``."""
         rows, cols = np.nonzero(near)
         r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
         h, w = r1 - r0, c1 - c0
         near_cells = np.flatnonzero(near.ravel())
         frames = [f for f in self.footprints[k] if np.isin(near_cells, f.flagged).any() or f.sees(rows.mean(), cols.mean())]
         if not frames:
-            return voted, float(voted.sum()) * (surface.px_m * 1000) ** 2, 0
+            return voted, voted * (surface.px_m * 1000) ** 2, []
         yes, total, area, area_weight = np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w))
         rr, cc = np.mgrid[r0:r1, c0:c1]
         reach = self.feather_m / surface.px_m
@@ -246,9 +272,9 @@ class SurfaceVotes:
         answer = judged & (yes >= self.vote * total) & local_near
         region = np.zeros(near.shape, bool)
         region[r0:r1, c0:c1] = answer
-        cell_area = np.where(judged, area / np.maximum(area_weight, 1e-9), 0.0)
-        flagging = sum(np.isin(near_cells, f.flagged).any() for f in frames)
-        return region, float(cell_area[local_near].sum()), int(flagging)
+        cell_area = np.zeros(near.shape)
+        cell_area[r0:r1, c0:c1] = np.where(judged & local_near, area / np.maximum(area_weight, 1e-9), 0.0)
+        return region, cell_area, [f.flagged for f in frames if np.isin(near_cells, f.flagged).any()]
 
     @staticmethod
     def _length_mm(surface: Surface, rows: np.ndarray, cols: np.ndarray) -> float:
