@@ -99,6 +99,8 @@ class CaptureRequest(Message):
     schema_name = "qam.CaptureRequest"
     capture_id: str = Field(min_length=1)
     sensors: list[Literal["kinect", "d415", "lrf"]] = Field(min_length=1)
+    laser_cross: bool = Field(False, description="the laser cross-line module is on: the D415's colour image "
+                                                 "shows its lines")
 
 
 class PartRef(BaseModel):
@@ -132,6 +134,8 @@ class CaptureInfo(Message):
     capture_id: str
     sensors: list[SensorCapture]
     joints: list[float] = Field(default_factory=list, description="the joint readings the poses were computed from")
+    laser_cross: bool = Field(False, description="the laser cross-line module was on: its red lines are in the "
+                                                 "colour image (not a frame for the detectors)")
 
 
 class CaptureTruth(Message):

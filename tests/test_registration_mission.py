@@ -103,3 +103,29 @@ def test_the_run_writes_a_report_that_renders_and_meets_its_targets(screws_run, 
     names = {r["quantity"] for r in result["rows"]}
     assert result["passed"] and {"found", "loose flagged", "laser hit on the true defect (max / median)"} <= names
 
+
+
+def test_the_d415_servos_the_cross_onto_each_screw_head(screws_run):
+    """Aimed from the arm's belief alone, the cross lands 1-4 mm off the heads (the module's
+    mount and the joints' offsets); the D415 sees the head (module off) and the cross (module on)
+    from the same posture and the arm moves by their difference: the final hits are within a
+    millimetre of the true heads for most screws, and nearer than the first, belief-only aim."""
+    truth = np.array([s["position_m"] for s in json.loads((screws_run / "scene" / "ground_truth.json").read_text())["screws"]])
+    hits = {m["capture_id"]: m["laser_hit_m"] for m in messages(screws_run, "sim/_truth/captures") if m["sensor"] == "lrf"}
+    lit = [m["capture_id"] for m in messages(screws_run, "sim/captures") if m["capture_id"].startswith("highlight")]
+    info = {m["capture_id"]: m for m in messages(screws_run, "sim/captures")}
+    plan = messages(screws_run, "highlight/plan")[-1]["views"]
+    first, final = [], []
+    for v in plan:
+        if not v["detail"].split(": ")[-1].startswith("cross"):
+            continue
+        k = lit.index(v["capture_id"])
+        while k > 0 and info[lit[k - 1]]["laser_cross"]:  # back to the first lit capture at this screw
+            k -= 1
+        error = lambda cid: float(1e3 * np.linalg.norm(truth - np.array(hits[cid]), axis=1).min())  # noqa: E731
+        first.append(error(lit[k]))
+        final.append(error(v["capture_id"]))
+    assert len(final) >= 0.8 * len(plan), [v["detail"] for v in plan]  # the cross and the head seen, mostly
+    assert all(info[v["capture_id"]]["laser_cross"] for v in plan)
+    assert np.median(final) < 1.0 and np.median(final) < 0.6 * np.median(first), (first, final)
+    assert sum(e < 1.5 for e in final) >= 0.7 * len(final), final

@@ -7,22 +7,30 @@ position (the surface's normal from the defect map, turned to the robot's side);
 is blocked (a corner, the floor) the ``alternatives`` are tried, as the screw check does, each only
 when its line of sight passes through no known surface (the segmenter's ``patches``, or the drawn
 surfaces of a mission without segmentation). At each
-reached view a capture of the finders marks the moment the cross is on the defect: the evaluator
-compares the true laser hit then (``sim/_truth/laser_hit``, never an input here) with the defect's
-true position. Publishes its plan (``plan``: one view per defect, with the defect id and the
-capture taken there).
+reached view the D415 looks at the cross (the module on for that capture): where it sees it,
+against the defect, corrects the aim (``_servo``: visual servoing, the arm's calibration errors
+put the beam 2-4 mm off on seed 3) until it is within ``servo_tolerance_mm``. The last capture
+marks the moment the cross is on the defect: the evaluator compares the true laser hit then
+(``sim/_truth/captures``, never an input here) with the defect's true position. Publishes its
+plan (``plan``: one view per defect, with the defect id, the capture taken there and how far off
+the D415 saw the cross).
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
+import pinocchio as pin
 from pydantic import Field
 
-from components.arm.kinematics import quat_xyzw
+from components.arm.kinematics import Kinematics, quat_xyzw
+from components.highlight.cross import find_cross, nearest_head, on_wall, project
 from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
+from schemas.capture import Capture
 from schemas.planning import Patch, SurfacePatches, View, ViewPlan
 from schemas.registration import Defect, DefectKind, DefectMap
-from schemas.robot import CaptureInfo, MoveResult
+from schemas.robot import MoveResult
 
 
 class Highlighter(StagePlanner):
@@ -36,10 +44,17 @@ class Highlighter(StagePlanner):
         alternatives: list[tuple[float, float, float]] = Field(
             [(0.35, 25.0, 0.0), (0.35, -25.0, 0.0), (0.35, 0.0, 25.0), (0.5, 40.0, 0.0), (0.5, -40.0, 0.0),
              (0.5, 0.0, 35.0)], description="(standoff m, yaw deg, pitch deg) tried in turn when the square view fails")
-        sensors: list[str] = Field(["lrf"], description="captured at each defect: the moment the cross is on it")
+        sensors: list[str] = Field(["lrf", "d415"], description="captured at each defect: the moment the cross "
+                                   "is on it (the D415 sees where the cross really is)")
+        servo_steps: int = Field(3, ge=0, description="corrections of the aim from where the D415 sees the cross "
+                                 "against the screw head it sees (0: aim once, from the arm's belief alone)")
+        servo_tolerance_mm: float = Field(0.7, gt=0, description="the cross seen nearer the head than this is on it")
+        search_mm: float = Field(8.0, gt=0, description="the head is looked for this far around its registered place")
+        head_diameter_mm: float = Field(8.5, gt=0, description="the site's screw heads (the screw CNN's crops assume it)")
 
-    inputs = {**StagePlanner.inputs, "defects": DefectMap, "patches": SurfacePatches}
+    inputs = {**StagePlanner.inputs, "captures": Capture, "defects": DefectMap, "patches": SurfacePatches}
     optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats"}
+    bundle_sensors = {"captures": frozenset({"lrf", "d415"})}  # the D415's colour shows the cross
     outputs = {**StagePlanner.outputs, "plan": ViewPlan}
 
     def stage_setup(self) -> None:
@@ -48,6 +63,7 @@ class Highlighter(StagePlanner):
         self.record: list[View] = []
         self.lengths = (0.0, 0.0)
         self.surfaces: list[Patch] = []
+        self.kin = Kinematics()
 
     def on_patches(self, msg: SurfacePatches) -> None:
         self.surfaces = list(msg.patches)
@@ -79,9 +95,11 @@ class Highlighter(StagePlanner):
             u = np.cross(UP, n) if abs(n @ UP) < 0.9 else np.array([1.0, 0.0, 0.0])
             u /= np.linalg.norm(u)
             eye = p + c.standoff_m * n
-            view = ViewChoice(eye, look_at(eye, p), list(c.sensors), c.frame, f"{d.id} {d.kind}",
-                              {"defect": d.id, "index": len(self.record), "option": 0, "target": p, "normal": n, "u": u},
-                              free_roll=True)
+            servo = d.kind == "screw" and c.servo_steps > 0 and "d415" in c.sensors
+            view = ViewChoice(eye, look_at(eye, p), ["d415"] if servo else list(c.sensors), c.frame, f"{d.id} {d.kind}",
+                              {"defect": d.id, "kind": d.kind, "index": len(self.record), "option": 0, "target": p,
+                               "normal": n, "u": u, "phase": "head" if servo else "cross"},
+                              free_roll=True, laser_cross=not servo and "d415" in c.sensors)
             self.plan.append(view)
             self.record.append(View(id=f"highlight_{len(self.record):03d}", frame=c.frame, position_m=tuple(eye.tolist()),
                                     orientation_xyzw=quat_xyzw(view.rotation), status="planned", detail=view.label,
@@ -97,10 +115,71 @@ class Highlighter(StagePlanner):
         self.stop_reason = getattr(self, "stop_reason", "") or f"{reached} of {len(self.record)} defects highlighted"
         return None
 
-    def view_captured(self, view: ViewChoice, cap: CaptureInfo) -> None:
+    def view_captured(self, view: ViewChoice, cap: Capture) -> None:
         r = self.record[view.extra["index"]]
+        if view.extra["phase"] == "head":  # the module off: where the D415 sees the head; then the module on
+            head = self._head_on_wall(view, cap)
+            self.plan.insert(0, ViewChoice(None, None, list(self.config.sensors), None, view.label,
+                                           {**view.extra, "phase": "cross", "head": head}, laser_cross=True))
+            return
         r.status, r.capture_id = "reached", cap.capture_id
+        self._servo(view, cap, r)
         self._publish_plan()
+
+    def _head_on_wall(self, view: ViewChoice, cap: Capture) -> np.ndarray | None:
+        """Where the D415 sees the screw head nearest its registered place, on the wall's plane."""
+        f = cap.get("d415")
+        if f is None or f.color is None or f.calibration is None:
+            return None
+        K, D, target = f.K(), f.distortion(), view.extra["target"]
+        expected = project(target, K, D, f.pose)
+        if expected is None:
+            return None
+        mm = K[0, 0] / (1e3 * float((f.pose[:3, :3].T @ (target - f.pose[:3, 3]))[2]))  # pixels per mm there
+        head_r = self.config.head_diameter_mm / 2 * mm
+        head = nearest_head(f.color_array(), expected, self.config.search_mm * mm, (0.35 * head_r, 1.8 * head_r))
+        return on_wall(head, K, D, f.pose, target, view.extra["normal"]) if head is not None else None
+
+    def _servo(self, view: ViewChoice, cap: Capture, r: View) -> None:
+        """Visual servoing onto a screw: the head as the D415 saw it with the module off
+        (``_head_on_wall``) and the cross as it sees it now (``find_cross``), both carried onto
+        the wall's plane through the believed pose of the same posture, so that the camera's own
+        calibration error moves both alike and drops out of their difference (aiming at where the
+        D415 *believes* the head is was worse: its error at the highlight's posture is ~2 mm on
+        screws_small). Beyond ``servo_tolerance_mm`` the module is moved by the difference along
+        the wall (its pose translated: the spot moves by as much on the plane, whatever the beam's
+        angle), the joints solved from the present ones (the same posture, the same calibration
+        errors), and the cross looked at again, up to ``servo_steps`` times. Other defects have
+        no mark to servo onto: the beam stays where the arm's belief aimed it."""
+        c, step = self.config, view.extra.get("servo", 0)
+        f = cap.get("d415")
+        if f is None or f.color is None or f.calibration is None:
+            return
+        target, n = view.extra["target"], view.extra["normal"]
+        after = f" after {step} corrections" if step else ""
+        seen = find_cross(f.color_array())
+        spot = on_wall(seen, f.K(), f.distortion(), f.pose, target, n) if seen is not None else None
+        if spot is None:
+            r.detail = f"{view.label}: the cross not seen{after}"
+            return
+        head = view.extra.get("head")
+        if head is None:
+            what = "the head not seen; " if view.extra["kind"] == "screw" else ""
+            r.detail = f"{view.label}: {what}cross seen {1e3 * np.linalg.norm(spot - target):.1f} mm from it"
+            return
+        miss = head - spot
+        miss -= n * float(n @ miss)  # along the wall
+        r.detail = f"{view.label}: cross {1e3 * np.linalg.norm(miss):.1f} mm off the head{after}"
+        if 1e3 * np.linalg.norm(miss) <= c.servo_tolerance_mm or step >= c.servo_steps or not cap.joints:
+            return
+        joints = np.array(cap.joints)
+        pose = self.kin.fk(joints, c.frame)
+        res = self.kin.ik(pin.SE3(pose.rotation, pose.translation + miss), c.frame, joints, rng=self.rng, restarts=0,
+                          max_iterations=80)
+        if not res.ok:
+            r.detail += "; the correction not reachable"
+            return
+        self.plan.insert(0, replace(view, joints=res.q, extra={**view.extra, "servo": step + 1}))
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
         alternative = self.oblique_alternative(view)

@@ -90,6 +90,7 @@ class ViewChoice:
     extra: dict = field(default_factory=dict)
     free_roll: bool = False
     joints: np.ndarray | None = None  # go to these joints instead (frame and pose ignored)
+    laser_cross: bool = False  # the cross-line module on for the capture
 
 
 class StageConfig(NodeConfig):
@@ -179,7 +180,7 @@ class StagePlanner(Node):
                 continue
             return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame,
                               f"{base} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})",
-                              {**view.extra, "option": k}, free_roll=True)
+                              {**view.extra, "option": k}, free_roll=True, laser_cross=view.laser_cross)
         return None
 
     def avoid_unknown(self) -> bool:
@@ -219,7 +220,8 @@ class StagePlanner(Node):
             return
         if msg.ok:
             self.awaiting = "capture"
-            self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=self.current.sensors))
+            self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=self.current.sensors,
+                                                   laser_cross=self.current.laser_cross))
             return
         self.view_failed(self.current, msg)
         self._plan()
@@ -278,7 +280,8 @@ class StagePlanner(Node):
         self.goal_id = f"{self.stage}_{self.attempts:04d}"
         if view.frame is None and view.joints is None:  # look from where we are
             self.awaiting = "capture"
-            self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=view.sensors))
+            self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=view.sensors,
+                                                   laser_cross=view.laser_cross))
             return
         self.awaiting = "result"
         if view.joints is not None:

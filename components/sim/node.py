@@ -20,7 +20,7 @@ from pydantic import Field
 from components.arm.kinematics import Kinematics, quat_xyzw
 from components.robot import JOINTS, SENSOR_FRAMES
 from components.scene.generator import scene_for_mission
-from components.sim import color, sensors
+from components.sim import color, laser_light, sensors
 from components.sim.cameras import D415, KINECT, CameraUnit
 from components.sim.render import Raycaster
 from components.sim.robot_errors import Encoders, draw_errors, real_urdf
@@ -180,14 +180,15 @@ class Sim(Node):
             if sensor == "lrf":
                 parts.append(self._capture_lrf(msg.capture_id, real, believed, stamp))
             else:
-                parts.append(self._capture_camera(msg.capture_id, sensor, real, believed, stamp))
+                parts.append(self._capture_camera(msg.capture_id, sensor, real, believed, stamp, msg.laser_cross))
         self.publish("captures", CaptureInfo(header=Header(stamp_ns=stamp), capture_id=msg.capture_id, sensors=parts,
-                                             joints=q_read.tolist()))
+                                             joints=q_read.tolist(), laser_cross=msg.laser_cross))
 
     def _ref(self, output: str, seq: int) -> PartRef:
         return PartRef(topic=f"{self.name}/{output}", seq=seq)
 
-    def _capture_camera(self, capture_id: str, sensor: str, real, believed, stamp: int) -> SensorCapture:
+    def _capture_camera(self, capture_id: str, sensor: str, real, believed, stamp: int,
+                        laser_cross: bool = False) -> SensorCapture:
         cam = self.cameras[sensor]
         pose = real[cam.frame]
         header = Header(stamp_ns=stamp, frame_id=cam.frame)
@@ -198,6 +199,9 @@ class Sim(Node):
         if cam.model.color:
             depth = sensors.d415_depth(hits, radiance, cam, light, self.rng)
             exposure = color.auto_exposure(radiance, np.isfinite(hits.depth))
+            if laser_cross:  # the module's red lines, in the colour image only (the stereo pair works in infrared)
+                beam = real[SENSOR_FRAMES["laser_cross"]]
+                radiance = laser_light.add_cross(radiance, hits, beam.rotation, beam.translation, self.caster)
             rgb = color.develop(radiance, exposure, self.rng)
             refs["color"] = self._ref("d415_color", self.publish("d415_color", RawImage.from_numpy(rgb, "rgb8", header)))
         else:

@@ -1,0 +1,61 @@
+"""The laser cross as the D415 sees it: the sim draws the module's two lines where they meet the
+wall, ``highlight.cross`` finds their crossing to a pixel, and finds nothing without the laser."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from components.highlight.cross import dark_centroid, find_cross, on_wall
+from components.scene.generator import generate
+from components.sim import color, laser_light, sensors
+from components.sim.cameras import D415, CameraUnit
+from components.sim.render import Raycaster
+from components.sweep.node import look_at_face
+from schemas.scene import SceneSpec
+from schemas.site import NominalSurface
+
+WALL_B = NominalSurface(id="wall_b", start_m=(3.6, 1.6), end_m=(3.6, 0.855), height_m=1.98)
+
+
+@pytest.fixture(scope="module")
+def wall():
+    scene = generate(SceneSpec(room={"obstacles": 0}), 7)
+    return scene, Raycaster(scene.meshes), CameraUnit.build(D415.scaled(0.5), np.random.default_rng(1), D415.width)
+
+
+# the module beside the camera as on the kit (12 cm one way, 7.5 the other), turned a little off
+# parallel and rolled; the spots: mid-wall, at the foot, over the stain (brown, not red)
+@pytest.mark.parametrize("s, t", [(0.40, 1.20), (0.30, 0.20), (0.19, 0.25)])
+def test_the_cross_the_sim_draws_is_found_where_the_beam_meets_the_wall(wall, s, t):
+    scene, caster, unit = wall
+    rng = np.random.default_rng(3)
+    eye, R = look_at_face(WALL_B, s, t, 0.35)
+    module_R = R @ cv2.Rodrigues(np.array([0.03, -0.05, 0.4]))[0]
+    module_o = eye + R @ np.array([-0.02, -0.03, 0.01])
+    light = color.random_light(rng, scene.spec.room.origin_m, scene.spec.room.size_m)
+    hits, radiance = caster.render(unit.rays, R, eye, light)
+    exposure = color.auto_exposure(radiance, np.isfinite(hits.depth))
+    dark = color.develop(radiance, exposure, rng)
+    lit = color.develop(laser_light.add_cross(radiance, hits, module_R, module_o, caster), exposure, rng)
+    assert find_cross(dark) is None  # the wall, its stain and screws: no cross without the laser
+    hit, _, _ = sensors.laser_hit(caster, module_o, module_R[:, 2])
+    pose = np.eye(4)
+    pose[:3, :3], pose[:3, 3] = R, eye
+    found = find_cross(lit)
+    assert found is not None
+    # the crossing's ray meets the wall where the beam does (pixel (0, 0) spans 0..1 in the sim's K)
+    spot = on_wall(found + 0.5, unit.true_K, np.zeros(5), pose, hit, np.array([-1.0, 0.0, 0.0]))
+    assert np.linalg.norm(spot - hit) < 0.4e-3, (spot, hit)
+
+
+def test_a_dark_heads_centre_is_found_to_a_fraction_of_a_pixel_from_a_rough_guess():
+    rng = np.random.default_rng(0)
+    v, u = np.mgrid[0:60, 0:60]
+    centre = np.array([31.3, 27.6])
+    img = 150 + rng.normal(0, 2, (60, 60))
+    img[np.hypot(u - centre[0], v - centre[1]) <= 5.0] = 60
+    img = cv2.GaussianBlur(img, (3, 3), 0).astype(np.uint8)
+    got = dark_centroid(img, centre + [2.0, -2.0], 5.0)  # the Hough centre, 3 px off
+    assert np.linalg.norm(got - centre) < 0.3
+    assert np.allclose(dark_centroid(np.full((60, 60), 150, np.uint8), centre, 5.0), centre)  # no head: as given
