@@ -59,3 +59,4 @@ def test_a_dark_heads_centre_is_found_to_a_fraction_of_a_pixel_from_a_rough_gues
     got = dark_centroid(img, centre + [2.0, -2.0], 5.0)  # the Hough centre, 3 px off
     assert np.linalg.norm(got - centre) < 0.3
     assert np.allclose(dark_centroid(np.full((60, 60), 150, np.uint8), centre, 5.0), centre)  # no head: as given
+

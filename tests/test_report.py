@@ -118,3 +118,28 @@ def test_a_laser_hit_on_a_not_flat_region_is_judged_against_the_truly_not_flat_s
     near = next(p for p in points[dev < threshold][::13] if 0.01 < np.linalg.norm(beyond - p, axis=1).min() < 0.03)
     expected = 1e3 * np.linalg.norm(beyond - near, axis=1).min()
     assert abs(regions.distance_mm(near) - expected) < 3.0, (regions.distance_mm(near), expected)
+
+
+def test_the_evaluator_counts_a_screw_in_view_only_inside_the_lens_field_and_at_its_size():
+    """``evaluate.visibility``: a head 67 deg off the axis is out of view though the D415's
+    distortion polynomial folds it to a pixel inside the image; one on the axis is in view. Its
+    size in the image is r f / z square on, and shrinks with the square root of the cosine seen
+    obliquely (an ellipse of the same area)."""
+    import cv2
+
+    from schemas.sensors import CameraCalibration
+    from components.evaluate.visibility import _image_radius, in_image
+
+    K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
+    D = np.array([-0.028, 0.034, 0.0, 0.0, -0.011])  # the sim's D415 (seed 3's published calibration)
+    off = np.array([np.tan(np.radians(67.0)), 0.0, 1.0]) * 0.5
+    px, _ = cv2.projectPoints(off.reshape(1, 1, 3), np.zeros(3), np.zeros(3), K, D)
+    assert 0 < px.ravel()[0] < 640  # the fold-over the test is about
+    assert list(in_image(np.array([off, [0.0, 0.0, 0.5]]), K, D, 640, 360, 0.08)) == [False, True]
+    cal = CameraCalibration.pinhole(640, 360, 462.0, 462.0, 320.0, 180.0)
+    T = np.eye(4)
+    square = _image_radius(np.array([[0.0, 0.0, 0.5]]), np.array([[0.0, 0.0, -1.0]]), 0.00425, T, cal)[0]
+    assert square == pytest.approx(0.00425 * 462 / 0.5, rel=0.02)
+    tilted_normal = np.array([[np.sin(np.radians(60)), 0.0, -np.cos(np.radians(60))]])
+    tilted = _image_radius(np.array([[0.0, 0.0, 0.5]]), tilted_normal, 0.00425, T, cal)[0]
+    assert tilted == pytest.approx(square * np.sqrt(0.5), rel=0.05)

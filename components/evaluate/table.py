@@ -158,7 +158,8 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
     """Everything for a run folder: the report (built from the recording if absent) and the
     recording-only quantities."""
     from components.evaluate import registration as reg
-    from components.evaluate.visibility import visible_screws
+    from components.evaluate.screws import detections as screw_detections
+    from components.evaluate.visibility import detector_frames, screw_sightlines
     from components.report.build import write
 
     run_dir = Path(run_dir)
@@ -178,9 +179,20 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
             unseen = [f"{u['truth']} ({u['seen']:.0%} seen)" for u in res["unseen"]]
             rows.append(Row("anomalies", "on the inspected faces, not seen by the detector's frames", "0",
                             str(len(unseen)), ", ".join(unseen) or "0", "0", not unseen))
-    seen = visible_screws(run_dir, truth) if report.screws or _recorded(run_dir, "qam.ScrewDetections") else set()
+    seen, hidden = set(), []
+    if report.screws or _recorded(run_dir, "qam.ScrewDetections"):
+        judged = screw_detections(run_dir)
+        frames = detector_frames(run_dir, judged[1].header.stamp_ns if judged else None) or None
+        sight, view = screw_sightlines(run_dir, truth, frames)
+        seen = {s.id for s, n in zip(truth.screws, sight) if n}
+        hidden = [s.id for s, n, v in zip(truth.screws, sight, view) if v and not n]
     if seen or report.screws:
         rows += screw_rows(report, truth, t, seen)
+        # in some frame's image but in none both in sight and large enough: the planner's to look
+        # around or come nearer, no detector could find them
+        rows.append(Row("screws", "in view, never seen (hidden, or under the detector's smallest radius)", "0",
+                        str(len(hidden)),
+                        ", ".join(hidden) or "0", "0", not hidden))
     if _recorded(run_dir, "qam.DefectMap"):
         r = reg.evaluate(run_dir, t.anomaly_match_m)  # a screw caught edge-on at a frame's border is not judged
         r["positions"] = [p for p in r["positions"] if p["kind"] != "screw" or p["truth"] in seen]
