@@ -82,6 +82,7 @@ class Capture:
     frames: dict[str, SensorFrame] = field(default_factory=dict)
     joints: list[float] = field(default_factory=list)  # the robot's joint readings at the capture
     laser_cross: bool = False  # the laser cross-line module was on (its lines are in the colour image)
+    steering: bool = False  # taken to steer the arm, not as a view of the site (the detectors skip it)
 
     manifest: ClassVar[type] = CaptureInfo
     part_types: ClassVar[dict[str, type]] = {"color": RawImage, "depth": RawImage,
@@ -112,4 +113,4 @@ class Capture:
                                            depth=got.get("depth"), ranges=got.get("ranges"),
                                            valid_fraction=s.valid_fraction,
                                            topics={role: ref.topic for role, ref in s.parts.items()})
-        return cls(info.capture_id, info.header, frames, list(info.joints), info.laser_cross)
+        return cls(info.capture_id, info.header, frames, list(info.joints), info.laser_cross, info.steering)

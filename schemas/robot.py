@@ -101,6 +101,8 @@ class CaptureRequest(Message):
     sensors: list[Literal["kinect", "d415", "lrf"]] = Field(min_length=1)
     laser_cross: bool = Field(False, description="the laser cross-line module is on: the D415's colour image "
                                                  "shows its lines")
+    steering: bool = Field(False, description="taken to steer the arm (the highlight's servoing), not as a view "
+                                              "of the site: the detectors skip it")
 
 
 class PartRef(BaseModel):
@@ -136,6 +138,7 @@ class CaptureInfo(Message):
     joints: list[float] = Field(default_factory=list, description="the joint readings the poses were computed from")
     laser_cross: bool = Field(False, description="the laser cross-line module was on: its red lines are in the "
                                                  "colour image (not a frame for the detectors)")
+    steering: bool = Field(False, description="taken to steer the arm, not as a view of the site (the detectors skip it)")
 
 
 class CaptureTruth(Message):

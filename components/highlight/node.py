@@ -99,7 +99,7 @@ class Highlighter(StagePlanner):
             view = ViewChoice(eye, look_at(eye, p), ["d415"] if servo else list(c.sensors), c.frame, f"{d.id} {d.kind}",
                               {"defect": d.id, "kind": d.kind, "index": len(self.record), "option": 0, "target": p,
                                "normal": n, "u": u, "phase": "head" if servo else "cross"},
-                              free_roll=True, laser_cross=not servo and "d415" in c.sensors)
+                              free_roll=True, laser_cross=not servo and "d415" in c.sensors, steering=True)
             self.plan.append(view)
             self.record.append(View(id=f"highlight_{len(self.record):03d}", frame=c.frame, position_m=tuple(eye.tolist()),
                                     orientation_xyzw=quat_xyzw(view.rotation), status="planned", detail=view.label,
@@ -120,7 +120,8 @@ class Highlighter(StagePlanner):
         if view.extra["phase"] == "head":  # the module off: where the D415 sees the head; then the module on
             head = self._head_on_wall(view, cap)
             self.plan.insert(0, ViewChoice(None, None, list(self.config.sensors), None, view.label,
-                                           {**view.extra, "phase": "cross", "head": head}, laser_cross=True))
+                                           {**view.extra, "phase": "cross", "head": head}, laser_cross=True,
+                                           steering=True))
             return
         r.status, r.capture_id = "reached", cap.capture_id
         self._servo(view, cap, r)

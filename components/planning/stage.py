@@ -91,6 +91,7 @@ class ViewChoice:
     free_roll: bool = False
     joints: np.ndarray | None = None  # go to these joints instead (frame and pose ignored)
     laser_cross: bool = False  # the cross-line module on for the capture
+    steering: bool = False  # a capture to steer by, not a view of the site (the detectors skip it)
 
 
 class StageConfig(NodeConfig):
@@ -180,7 +181,8 @@ class StagePlanner(Node):
                 continue
             return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame,
                               f"{base} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})",
-                              {**view.extra, "option": k}, free_roll=True, laser_cross=view.laser_cross)
+                              {**view.extra, "option": k}, free_roll=True, laser_cross=view.laser_cross,
+                              steering=view.steering)
         return None
 
     def avoid_unknown(self) -> bool:
@@ -221,7 +223,7 @@ class StagePlanner(Node):
         if msg.ok:
             self.awaiting = "capture"
             self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=self.current.sensors,
-                                                   laser_cross=self.current.laser_cross))
+                                                   laser_cross=self.current.laser_cross, steering=self.current.steering))
             return
         self.view_failed(self.current, msg)
         self._plan()
@@ -281,7 +283,7 @@ class StagePlanner(Node):
         if view.frame is None and view.joints is None:  # look from where we are
             self.awaiting = "capture"
             self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=view.sensors,
-                                                   laser_cross=view.laser_cross))
+                                                   laser_cross=view.laser_cross, steering=view.steering))
             return
         self.awaiting = "result"
         if view.joints is not None:
