@@ -20,10 +20,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pinocchio as pin
 from pydantic import Field
 
-from components.arm.kinematics import Kinematics, quat_xyzw
+from components.arm.kinematics import quat_xyzw
 from components.highlight.cross import find_cross, nearest_head, on_wall, project
 from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
@@ -63,7 +62,6 @@ class Highlighter(StagePlanner):
         self.record: list[View] = []
         self.lengths = (0.0, 0.0)
         self.surfaces: list[Patch] = []
-        self.kin = Kinematics()
 
     def on_patches(self, msg: SurfacePatches) -> None:
         self.surfaces = list(msg.patches)
@@ -173,14 +171,12 @@ class Highlighter(StagePlanner):
         r.detail = f"{view.label}: cross {1e3 * np.linalg.norm(miss):.1f} mm off the head{after}"
         if 1e3 * np.linalg.norm(miss) <= c.servo_tolerance_mm or step >= c.servo_steps or not cap.joints:
             return
-        joints = np.array(cap.joints)
-        pose = self.kin.fk(joints, c.frame)
-        res = self.kin.ik(pin.SE3(pose.rotation, pose.translation + miss), c.frame, joints, rng=self.rng, restarts=0,
-                          max_iterations=80)
-        if not res.ok:
+        pose = self.kinematics.fk(np.array(cap.joints), c.frame)
+        q = self.joints_near(c.frame, pose.rotation, pose.translation + miss, cap.joints)
+        if q is None:
             r.detail += "; the correction not reachable"
             return
-        self.plan.insert(0, replace(view, joints=res.q, extra={**view.extra, "servo": step + 1}))
+        self.plan.insert(0, replace(view, joints=q, extra={**view.extra, "servo": step + 1}))
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
         alternative = self.oblique_alternative(view)

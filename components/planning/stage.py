@@ -11,11 +11,13 @@ Everything is driven by messages, so it runs the same free or in lockstep, and r
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
+import pinocchio as pin
 from pydantic import Field
 
-from components.arm.kinematics import quat_xyzw
+from components.arm.kinematics import Kinematics, quat_xyzw
 from components.mapping.replica import MapReplica
 from runtime.node import Node, NodeConfig
 from schemas.capture import Capture, pose_matrix
@@ -161,6 +163,18 @@ class StagePlanner(Node):
     def sight_surfaces(self) -> list:
         """The known surfaces (``Patch``) a view's line of sight must not pass through."""
         return []
+
+    @cached_property
+    def kinematics(self) -> Kinematics:
+        return Kinematics()
+
+    def joints_near(self, frame: str, rotation: np.ndarray, position: np.ndarray, joints) -> np.ndarray | None:
+        """Joints putting ``frame`` at (``rotation``, ``position``), solved from ``joints`` without
+        restarts: the same posture a few millimetres away, so its calibration errors stay the same
+        (None: not reached)."""
+        res = self.kinematics.ik(pin.SE3(rotation, position), frame, np.asarray(joints, float), rng=self.rng,
+                                 restarts=0, max_iterations=80)
+        return res.q if res.ok else None
 
     def oblique_alternative(self, view: ViewChoice) -> ViewChoice | None:
         """The next of the config's ``alternatives`` (standoff m, yaw deg, pitch deg: oblique views

@@ -15,10 +15,9 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-import pinocchio as pin
 from pydantic import Field
 
-from components.arm.kinematics import Kinematics, quat_xyzw
+from components.arm.kinematics import quat_xyzw
 from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
 from components.screws.laser import beam_point, protrusion_mm, state
@@ -67,7 +66,6 @@ class ScrewChecker(StagePlanner):
         self.record: list[View] = []
         self.readings: dict[tuple[str, str], np.ndarray] = {}
         self.at_head: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # the finder's pose and the joints there
-        self.kin = Kinematics()
         self.checked: list[ScrewDetection] = []
         self.lengths = (0.0, 0.0)
 
@@ -191,9 +189,8 @@ class ScrewChecker(StagePlanner):
             return view
         pose, joints = at
         position = pose[:3, 3] + OFFSETS[view.extra["side"]] * self.config.beside_m * view.extra["u"]
-        res = self.kin.ik(pin.SE3(pose[:3, :3], position), self.config.frame, joints, rng=self.rng, restarts=0,
-                          max_iterations=80)
-        return replace(view, joints=res.q) if res.ok else view
+        q = self.joints_near(self.config.frame, pose[:3, :3], position, joints)
+        return replace(view, joints=q) if q is not None else view
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
         """Try the beam from the next of the ``alternatives`` (the same spot); skip when none is left."""
