@@ -158,6 +158,22 @@ def test_dempster_rule_matches_hand_computation():
         Mass(0.7, 0.7, 0.0)
 
 
+def test_a_lone_frame_under_a_harsh_light_is_no_defect_by_dominance_but_one_under_an_even_light_is():
+    from components.anomalies.fusion import FusionConfig, fuse
+
+    # one frame flagging it, its light's reliability 0.2, the relief flat: Bel 0.11, Bel(clear) 0.09
+    m, _, defect = fuse([(1.0, 0.2)], 0.0, FusionConfig())
+    assert m.defect == pytest.approx(0.12 * 0.9 / (1 - 0.12 * 0.1))
+    assert m.clear == pytest.approx(0.88 * 0.1 / (1 - 0.12 * 0.1))
+    assert m.defect > m.clear and not defect  # the maximum-belief rule would have taken it
+    assert fuse([(1.0, 0.2)], 0.0, FusionConfig(rule="belief"))[2]
+    # the same frame under an even light: Bel 0.57 > Pl(clear) 0.43
+    m, _, defect = fuse([(1.0, 1.0)], 0.0, FusionConfig())
+    assert m.defect == pytest.approx(0.54 / 0.94) and defect
+    # harsh frames that agree add up: five are not enough, six are (1 - 0.88^6 = 0.54 before the relief)
+    assert not fuse([(1.0, 0.2)] * 5, 0.0, FusionConfig())[2] and fuse([(1.0, 0.2)] * 6, 0.0, FusionConfig())[2]
+
+
 def test_fusion_cuts_the_false_positives_of_2d_alone_under_shadows():
     """Leg B seen twice, under an even light and under a light from behind the mockup that leaves
     all but a grazed corner of the view in shadow: 2-D alone takes the bright corner for an
@@ -270,3 +286,34 @@ def test_a_false_patch_the_vote_joined_to_a_stain_is_its_own_candidate(patch_bes
     assert np.allclose(s.centroid_m, surface.world(np.array([60.0]), np.array([60.0]))[0], atol=1e-4)
     if patch_beside:
         assert np.array_equal(labels == found[1].label, patch) and found[1].area_mm2 == pytest.approx(patch.sum(), rel=0.03)
+
+
+# seed 7's work light of the close scan's frame that showed it (rounded)
+JOINT_LIGHT = Light((1.18, 0.20, 2.67), 0.83, 0.14, 5990.0)
+
+
+@pytest.mark.parametrize("s, t, crack", [(1.15, 0.2, True), (1.2, 1.0, False)])
+def test_a_crack_beside_a_taped_joint_is_the_crack_not_the_band_between_them(s, t, crack):
+    """Seed 7's crack_01 runs 2 cm from the taped joint between two boards (a slightly whiter band).
+    Under this light the morphology closed the crack, the band's edge and the frame's edge into one
+    wide region, which was filled: 3200 mm² of plain board taken for a stain (in the mission it
+    doubled the crack's area, and a lone frame's false anomaly). Only the crack is kept, all of it
+    dark; the joint without a crack (its twin) gives nothing."""
+    import cv2
+
+    from components.anomalies.creases import creases
+    from components.anomalies.edges import EdgeConfig, detect
+
+    scene = generate(SceneSpec(room={"obstacles": 0}), 7)
+    unit = CameraUnit.build(D415.scaled(0.5), np.random.default_rng(5), D415.width)
+    pos, R = look_at_face(WALL_A, s, t, 0.36)
+    rgb, depth, _ = render_d415(scene, Raycaster(scene.meshes), unit, pos, R, np.random.default_rng(0), JOINT_LIGHT)
+    regions = detect(rgb, depth, unit.published_K, EdgeConfig(), exclude=creases(depth, unit.published_K))
+    if not crack:
+        assert not regions.mask.any()
+        return
+    assert max(regions.areas_mm2) > 2500  # the wide region is there ...
+    grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(float)
+    board = np.median(grey[regions.valid & ~regions.mask])
+    assert regions.mask.sum() > 800  # ... the crack is found in it ...
+    assert np.mean(grey[regions.mask] < board - 20) > 0.95  # ... and is all the mask is

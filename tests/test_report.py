@@ -143,3 +143,19 @@ def test_the_evaluator_counts_a_screw_in_view_only_inside_the_lens_field_and_at_
     tilted_normal = np.array([[np.sin(np.radians(60)), 0.0, -np.cos(np.radians(60))]])
     tilted = _image_radius(np.array([[0.0, 0.0, 0.5]]), tilted_normal, 0.00425, T, cal)[0]
     assert tilted == pytest.approx(square * np.sqrt(0.5), rel=0.05)
+
+
+def test_the_surface_offset_removed_from_a_crack_mask_is_the_one_shift_that_lays_it_on_the_truth():
+    from components.evaluate.anomalies import shifted, surface_offset
+
+    truth = np.zeros((60, 80), bool)
+    truth[10:50, 20:22] = True  # a crack two cells wide
+    truth[5:15, 50:70] = True  # a stain on the same surface
+    detected = shifted(truth, 2, -1)  # the believed pose 2 mm low, 1 mm left
+    strict = (truth & detected).sum() / (truth | detected).sum()
+    assert surface_offset(truth, detected, 5) == (-2, 1)
+    moved = shifted(detected, *surface_offset(truth, detected, 5))
+    assert (moved == truth).all() and strict < 0.7
+    # beyond the search the offset is not found, and an empty side is no offset
+    assert surface_offset(truth, shifted(truth, 8, 0), 5) != (-8, 0)
+    assert surface_offset(truth, np.zeros_like(truth), 5) == (0, 0)

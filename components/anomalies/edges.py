@@ -145,7 +145,7 @@ def detect(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: EdgeConfig,
     coverage = mask.astype(np.float32)
     if cfg.refine and mask.any():
         mask, coverage = _coverage(rgb, labels, chosen + 1, covered, valid, cfg.colour_delta,
-                                   cfg.thin_mm / px_mm)
+                                   cfg.thin_mm / px_mm, cfg.min_area_mm2 / px_mm ** 2)
     ratio = light_ratio(rgb, valid)  # with the regions: a shadow's lit side is one of them
     return Regions(mask=mask, coverage=coverage, valid=valid, areas_mm2=[float(a) for a in areas], selected=[int(i) for i in chosen],
                    light_ratio=ratio, reliability=lighting_reliability(ratio, cfg))
@@ -172,10 +172,12 @@ def lighting_reliability(ratio: float, cfg: EdgeConfig) -> float:
 
 
 def _coverage(rgb: np.ndarray, labels: np.ndarray, chosen: np.ndarray, regions: np.ndarray, valid: np.ndarray,
-              delta: float, thin_px: float) -> tuple[np.ndarray, np.ndarray]:
+              delta: float, thin_px: float, min_px: float) -> tuple[np.ndarray, np.ndarray]:
     """(mask, coverage) of the chosen regions.
 
-    A wide region (a stain) is its filled dense-edge region, wholly covered. A thin one (a crack,
+    A wide region whose colour departs from the board's by ``2 delta`` or more (its median) is a
+    stain: its filled dense-edge region, wholly covered; a wide one that departs less is no stain,
+    and only a crack in it is kept (its pixels darker than the board by ``2 delta``). A thin one (a crack,
     mean width under ``thin_px``: the morphology that covered it is wider than it) keeps the pixels
     whose Lab colour departs from the board's by more than half the region's own departure (its
     90th percentile, the crack's core: the edge at the half-way colour) and than ``delta``; its
@@ -195,17 +197,34 @@ def _coverage(rgb: np.ndarray, labels: np.ndarray, chosen: np.ndarray, regions: 
         distance = np.linalg.norm(lab - local, axis=2)
     for label in chosen:
         region = labels == label
-        if board.sum() < 100 or _mean_width_px(region) >= thin_px:
+        if board.sum() < 100:
             mask |= region
             coverage[region] = 1.0
             continue
-        d = distance[region]
+        wide, d = _mean_width_px(region) >= thin_px, distance[region]
+        if wide and np.median(d) >= 2 * delta:  # a stain: its colour departs throughout
+            mask |= region
+            coverage[region] = 1.0
+            continue
+        # a crack, or a wide region of nearly the board's colour (seed 7: a taped joint's whiter band
+        # that a crack and the frame's edge closed in): there only the crack, darker than the board
+        # by as much as a stain departs from it, in pieces of an anomaly's size
+        floor = 2 * delta if wide else delta
         core = max(float(np.percentile(d, 90)), 2 * delta)
-        keep = region & (distance > max(delta, 0.5 * core))
+        keep = region & (distance > max(floor, 0.5 * core))
+        if wide:
+            keep = _pieces_of(keep & (lab[..., 0] < local[..., 0]), min_px)
+            region = region & (cv2.dilate(keep.astype(np.uint8), np.ones((5, 5), np.uint8)) > 0)
         mask |= keep
-        partly = region & (distance > delta)
+        partly = region & (distance > floor)
         coverage[partly] = np.maximum(coverage[partly], np.clip(distance[partly] / core, 0.0, 1.0))
     return mask, coverage
+
+
+def _pieces_of(mask: np.ndarray, min_px: float) -> np.ndarray:
+    """``mask``'s connected pieces of at least ``min_px`` pixels."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    return np.isin(labels, np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] >= min_px) + 1)
 
 
 def _mean_width_px(region: np.ndarray) -> float:

@@ -9,7 +9,10 @@ The sources, one mass function each (``dempster.Mass``):
 - the 3-D relief (sharp depth changes in the fused stereo + laser depth) over the candidate: where
   at least ``relief_share`` of it stands out -> {defect} with ``relief_strength``; flat -> {clear}
   with only ``flat_strength``: discoloration is flat, so flatness is weak evidence.
-Dempster's rule combines them; the candidate is a defect when Bel(defect) > Bel(clear). The 2-D
+Dempster's rule combines them; the candidate is a defect when Bel(defect) > Pl(clear) = 1 - Bel(defect)
+(``rule="dominance"``, interval dominance: even the least probability the evidence allows for a
+defect beats the most it allows for none; seed 3's lone frame under a harsh light, Bel 0.11 against
+0.09, is no defect), or, with ``rule="belief"``, when Bel(defect) > Bel(clear). The 2-D
 decision alone (the vote of ``merge``) is what every candidate already passed: fusion can only
 take candidates away, and ``tests/test_anomalies.py`` measures that it takes the shadows' and not
 the anomalies.
@@ -26,6 +29,8 @@ from components.anomalies.dempster import Mass, combine_all
 class FusionConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
     decision: Literal["fused", "2d"] = Field("fused", description="2d: every candidate of the 2-D vote is a defect")
+    rule: Literal["dominance", "belief"] = Field("dominance", description="fused: Bel(defect) > Pl(clear) "
+                                                 "(dominance) or > Bel(clear) (belief)")
     frame_strength: float = Field(0.6, gt=0, lt=1, description="one frame's say, fully reliable")
     flagged_share: float = Field(0.3, gt=0, le=1, description="a frame flagging this share of a candidate says defect")
     relief_share: float = Field(0.3, gt=0, le=1)
@@ -62,4 +67,6 @@ def fuse(frames: list[tuple[float, float]], relief_share: float | None, cfg: Fus
     m, k = combine_all(masses)
     if cfg.decision == "2d":
         return m, k, True
-    return m, k, m.defect > m.clear
+    if cfg.rule == "belief":
+        return m, k, m.defect > m.clear
+    return m, k, m.defect > 1.0 - m.defect

@@ -10,7 +10,11 @@ least half of it. Its detection is the union of the detected anomalies overlappi
 in two is still measured whole): IoU = |T ∩ D| / |T ∪ D|, area error = detected / true - 1 (both
 areas as each side states them); beside the IoU, one with a 2 mm tolerance (``tolerant_iou``): a
 crack 2 mm wide is halved by the believed poses' ~1 mm error, which registration (next issue)
-may reduce. A detection overlapping no truth anomaly is false.
+may reduce; and one with the surface's common offset removed (``surface_offset``: the one whole-
+cell shift, within ``max_offset_mm``, that best lays all of a surface's detected cells on its truth
+cells, as trajectory benchmarks align before they measure): what is left is the segmentation's and
+the frames' disagreement, not where the robot believed the wall was. The strict IoU is the one
+judged. A detection overlapping no truth anomaly is false.
 
     python -m components.evaluate.anomalies RUN_DIR [TOPIC]
 """
@@ -96,8 +100,27 @@ def tolerant_iou(T: np.ndarray, D: np.ndarray, tolerance_px: float) -> float:
     return float(((near_T & D).sum() + (near_D & T).sum()) / max(T.sum() + D.sum(), 1))
 
 
+def shifted(mask: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """``mask`` moved by whole cells (what leaves the grid is lost)."""
+    out = np.zeros_like(mask)
+    h, w = mask.shape
+    out[max(rows, 0):h + min(rows, 0), max(cols, 0):w + min(cols, 0)] = \
+        mask[max(-rows, 0):h + min(-rows, 0), max(-cols, 0):w + min(-cols, 0)]
+    return out
+
+
+def surface_offset(truth: np.ndarray, detected: np.ndarray, max_cells: int) -> tuple[int, int]:
+    """The whole-cell shift (rows, cols), each within ``max_cells``, that lays the most of
+    ``detected`` on ``truth`` (ties: the smallest shift)."""
+    if not truth.any() or not detected.any():
+        return 0, 0
+    shifts = sorted(((r, c) for r in range(-max_cells, max_cells + 1) for c in range(-max_cells, max_cells + 1)),
+                    key=lambda rc: rc[0] ** 2 + rc[1] ** 2)
+    return max(shifts, key=lambda rc: int((truth & shifted(detected, *rc)).sum()))
+
+
 def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple], min_seen: float = 0.5,
-            decision: str | None = None, tolerance_mm: float = 2.0) -> dict:
+            decision: str | None = None, tolerance_mm: float = 2.0, max_offset_mm: float = 5.0) -> dict:
     """``decision``: None, the detector's own (its ``accepted``); "2d", every candidate of the 2-D vote."""
     if decision == "2d":
         dets = dets.model_copy(update={"anomalies": [a.model_copy(update={"accepted": True}) for a in dets.anomalies]})
@@ -107,6 +130,9 @@ def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple]
     for k, (grid, truth_masks) in enumerate(zip(dets.grids, truth_in_grids(faces, dets.grids))):
         labels, seen = dets.mask(k), dets.seen(k)
         mine = [a for a in dets.accepted if a.surface == grid.surface]
+        judged = {i: T for i, T in truth_masks.items() if seen[T].mean() >= min_seen}
+        offset = surface_offset(np.any(list(judged.values()), axis=0) if judged else labels > 0,
+                                np.isin(labels, [a.label for a in mine]), int(round(max_offset_mm / grid.mm_per_px)))
         for anomaly_id, T in truth_masks.items():
             seen_share = float(seen[T].mean())
             if seen_share < min_seen:  # not judged for its mask, but the inspection did not look there
@@ -117,10 +143,13 @@ def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple]
             D = np.isin(labels, [a.label for a in over])
             iou = float((T & D).sum() / max((T | D).sum(), 1))
             near = tolerant_iou(T, D, tolerance_mm / grid.mm_per_px)
+            moved = shifted(D, *offset)
+            aligned = float((T & moved).sum() / max((T | moved).sum(), 1))
             area = sum(a.area_mm2 for a in over)
             rows.append({"truth": anomaly_id, "kind_truth": kinds.get(anomaly_id), "surface": grid.surface,
                          "detections": [a.id for a in over], "kinds": [a.kind for a in over], "iou": iou,
-                         f"iou_{tolerance_mm:g}mm": near,
+                         f"iou_{tolerance_mm:g}mm": near, "iou_aligned": aligned,
+                         "surface_offset_mm": [v * grid.mm_per_px for v in offset],
                          "area_truth_mm2": true_area.get(anomaly_id), "area_mm2": area,
                          "area_error": area / true_area[anomaly_id] - 1 if over else -1.0, "seen": seen_share})
     false = [a.id for a in dets.accepted if a.id not in used]

@@ -111,8 +111,8 @@ def screw_rows(report: InspectionReport, truth: InspectionReport, t: Targets, ex
     return out
 
 
-def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets, ious: dict[str, float] | None = None,
-                 seen: set[str] | None = None) -> list[Row]:
+def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets,
+                 ious: dict[str, float | tuple[float, float]] | None = None, seen: set[str] | None = None) -> list[Row]:
     if not report.anomalies and seen is not None and not seen:
         return []
     true = [a for a in truth.anomalies if seen is None or a.id in seen]
@@ -132,8 +132,10 @@ def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets, 
         out.append(Row("anomalies", f"{a.id}: position", "0", f"{1e3 * dist:.1f} mm", f"{1e3 * dist:.1f} mm",
                        f"≤ {t.position_mm} mm", 1e3 * dist <= t.position_mm))
         if ious is not None and a.id in ious:
-            out.append(Row("anomalies", f"{a.id}: mask IoU", "1", f"{ious[a.id]:.3f}", f"{ious[a.id] - 1:+.3f}",
-                           f"≥ {t.anomaly_iou}", ious[a.id] >= t.anomaly_iou))
+            iou, aligned = ious[a.id] if isinstance(ious[a.id], tuple) else (ious[a.id], None)
+            shown = f"{iou:.3f}" + (f" ({aligned:.3f} with the surface's offset removed)" if aligned is not None else "")
+            out.append(Row("anomalies", f"{a.id}: mask IoU", "1", shown, f"{iou - 1:+.3f}",
+                           f"≥ {t.anomaly_iou}", iou >= t.anomaly_iou))
     false = [m.id for m in report.anomalies if m.id not in used]
     out.append(Row("anomalies", "false", "0", str(len(false)), ", ".join(false) or "0", "0", not false))
     return out
@@ -173,7 +175,7 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
         dets = next((detections(run_dir, topic) for topic in _topics(run_dir, "qam.AnomalyDetections")), None)
         if dets is not None:
             res = compare(dets, truth, truth_faces(run_dir))
-            rows += anomaly_rows(report, truth, t, {r["truth"]: r["iou"] for r in res["anomalies"]},
+            rows += anomaly_rows(report, truth, t, {r["truth"]: (r["iou"], r["iou_aligned"]) for r in res["anomalies"]},
                                  {r["truth"] for r in res["anomalies"]})
             rows.append(volumetric_row(dets, truth, t))
             unseen = [f"{u['truth']} ({u['seen']:.0%} seen)" for u in res["unseen"]]
