@@ -210,6 +210,24 @@ def test_the_relief_map_keeps_a_screw_head_and_drops_a_stereo_sized_blob():
     assert old[blob].sum() >= 15  # what the test tells apart
 
 
+def test_a_sharp_change_only_one_frame_measured_is_not_a_3d_defect_and_two_frames_make_it_one():
+    """Seeds 3 and 7's false 3-D defects (27-78 mm², +2.8 to +3 mm) were each measured by one
+    frame alone over most of their cells; the loose screw by two to five. A head-sized change where
+    only one frame looked is dropped; the same where two looked is kept."""
+    from components.anomalies.relief import relief_map
+
+    residual = np.random.default_rng(2).normal(0, 0.3, (200, 300))
+    r, c = np.mgrid[0:200, 0:300]
+    head = (r - 100) ** 2 + (c - 150) ** 2 <= 5 ** 2
+    residual[head] = 3.0
+    for views, kept in ((1, False), (2, True)):
+        count = np.full(residual.shape, 3)
+        count[:, 100:200] = views  # the board around is seen three times
+        mask, _ = relief_map(residual * count, count, 1.0, ReliefConfig())
+        assert mask[head].any() == kept, views
+    assert relief_map(residual * count, count, 1.0, ReliefConfig(min_views=1))[0][head].any()
+
+
 def test_relief_finds_a_screw_head_standing_out_and_nothing_on_a_plane():
     K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
     rng = np.random.default_rng(0)

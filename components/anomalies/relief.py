@@ -26,6 +26,9 @@ class ReliefConfig(BaseModel):
                                 "(three false 3-D defects at 8 mm2); a screw head 8.5 mm across is 57 mm2")
     corner_margin_mm: float = Field(35.0, ge=0, description="no 3-D evidence this near an inside corner (stereo "
                                     "rounds it off over its matching window) or a long depth step")
+    min_views: int = Field(2, ge=1, description="a piece most of whose cells fewer frames measured is the stereo's "
+                           "own (a frame's blob does not repeat in the next; seeds 3 and 7's false 3-D defects "
+                           "were one frame's, the loose screw's two to five)")
     step_mm: float = Field(6.0, gt=0, description="a jump between neighbouring pixels beyond this, running 30 mm or "
                            "more, is a surface's edge, not a defect (a loose screw's head stands 2.5-5 mm proud)")
 
@@ -63,7 +66,8 @@ def depth_residual(fused: np.ndarray, K: np.ndarray, cfg: ReliefConfig) -> np.nd
 def relief_map(residual_sum: np.ndarray, count: np.ndarray, px_mm: float, cfg: ReliefConfig) -> tuple[np.ndarray, np.ndarray]:
     """(bool mask of sharp changes, residual mm: + standing out) of a surface: the frames' depth
     residuals (``depth_residual``) lifted onto its (s, t) grid and averaged per cell (the views'
-    noise averages out), lightly denoised, beyond ``relief_mm``, in pieces of ``min_area_mm2``."""
+    noise averages out), lightly denoised, beyond ``relief_mm``, in pieces of ``min_area_mm2`` most
+    of which ``min_views`` frames or more measured."""
     seen = count > 0
     mean = np.where(seen, residual_sum / np.maximum(count, 1), 0.0)
     if seen.sum() < 100:
@@ -78,5 +82,7 @@ def relief_map(residual_sum: np.ndarray, count: np.ndarray, px_mm: float, cfg: R
     mask = (np.abs(residual) > cfg.relief_mm) & inner
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] * px_mm ** 2 < cfg.min_area_mm2) + 1
-    mask[np.isin(labels, small)] = False
+    views = np.array([np.median(count[labels == i]) for i in range(1, n)]).reshape(-1)
+    lone = np.flatnonzero(views < cfg.min_views) + 1
+    mask[np.isin(labels, np.concatenate([small, lone]))] = False
     return mask, residual
