@@ -226,6 +226,15 @@ class SurfaceGrid(_Strict):
     width_px: int = Field(gt=0)
     height_px: int = Field(gt=0)
 
+    def world(self, rows, cols):
+        """(n, 3) world centres of cells (``rows``, ``cols``) on the grid's plane."""
+        import numpy as np
+
+        px = self.mm_per_px / 1000
+        s = (np.asarray(cols, float) + 0.5) * px
+        t = (self.height_px - np.asarray(rows, float) - 0.5) * px
+        return np.array(self.origin_m) + s[:, None] * np.array(self.axis_s) + t[:, None] * np.array(self.axis_t)
+
 
 class AnomalyDetection(_Strict):
     id: str

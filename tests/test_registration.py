@@ -137,3 +137,38 @@ def test_the_defect_map_has_one_entry_per_physical_defect():
     elsewhere = relief.model_copy(update={"id": "v1", "position_m": (0.8, 1.6, 0.2)})
     merged = mapper.one_per_defect([screw, relief, elsewhere])
     assert [d.id for d in merged] == ["s0", "v1"] and merged[0].size_mm == 3.1
+
+
+def test_an_anomaly_on_a_bulge_is_placed_at_the_centroid_of_its_points_on_the_wall():
+    """A stain 20 cm across on an 18 mm bulge: the truth's centroid is the mean of its
+    points on the wall, which lies ~3 mm behind the wall's point at the centroid (the wall curves
+    under the stain). Lifting the detector's plane centroid alone lands there; lifting its cells
+    lands on the mean."""
+    from components.registration.defects import DefectMapper
+    import cv2
+
+    from schemas.inspection import AnomalyDetection, AnomalyDetections, SurfaceGrid
+
+    png = lambda a: cv2.imencode(".png", a.astype(np.uint16))[1].tobytes()  # noqa: E731
+
+    bulge = lambda s, t: 0.018 * np.exp(-((s - 0.5) ** 2 + (t - 0.5) ** 2) / (2 * 0.12 ** 2))  # noqa: E731
+    s, t = np.meshgrid(np.arange(0, 1.0, 0.003), np.arange(0, 1.0, 0.003))
+    wall = np.column_stack([s.ravel(), 1.6 - bulge(s, t).ravel(), t.ravel()])  # y = 1.6, normal -y, bulging out
+    model = LocalModel()
+    model.add("f0", wall)
+    grid = SurfaceGrid(surface="patch_0", origin_m=(0.0, 1.6, 0.0), axis_s=(1.0, 0, 0), axis_t=(0, 0, 1.0),
+                       normal=(0, -1.0, 0), mm_per_px=2.0, width_px=500, height_px=500)
+    rows, cols = np.mgrid[0:500, 0:500]
+    cs, ct = (cols + 0.5) * 0.002, (500 - rows - 0.5) * 0.002
+    stain = (cs - 0.5) ** 2 + (ct - 0.5) ** 2 <= 0.1 ** 2
+    centroid = grid.world(*np.nonzero(stain)).mean(axis=0)
+    a = AnomalyDetection(id="anomaly_00", kind="discoloration", surface="patch_0", label=1,
+                         centroid_m=tuple(centroid), area_mm2=float(stain.sum() * 4), length_mm=200, mean_width_mm=150,
+                         frames=3, support=1.0)
+    dets = AnomalyDetections(grids=[grid], masks_png=[png(stain)],
+                             seen_png=[png(np.ones(stain.shape))], anomalies=[a])
+    truth = np.column_stack([cs[stain], 1.6 - bulge(cs[stain], ct[stain]), ct[stain]]).mean(axis=0)
+    at_centroid = model.onto_surface(centroid, np.array(grid.normal))
+    placed = np.array(DefectMapper(model, np.eye(4), 1.0).anomalies(dets, "anomalies")[0].position_m)
+    assert np.linalg.norm(at_centroid - truth) > 1.5e-3  # what the test tells apart
+    assert np.linalg.norm(placed - truth) < 0.4e-3, (placed - truth) * 1e3

@@ -9,8 +9,10 @@ poses); here each becomes one ``Defect`` whose position is re-derived through th
   head (exact to half a millimetre; stereo reads a millimetre or two short), its place along the
   wall from the sightings;
 - an anomaly (crack, discoloration) or a volumetric defect from its centroid (moved off its
-  surface's fitted plane onto the local model, where the wall really is), by the correction
-  blended from the frames nearest it (``LocalModel.correction_at``);
+  surface's fitted plane onto the local model, where the wall really is: for an anomaly by the
+  mean offset of up to ``anomaly_samples`` of its cells, the centroid of its points on the wall as
+  the truth's is, not the wall's point at the centroid — seed 7's stain on a bulge: 2.1 mm apart),
+  by the correction blended from the frames nearest it (``LocalModel.correction_at``);
 - a not-flat region: the flatness map's cells beyond the threshold, joined into regions (cells
   touching, scipy's connected components), each at least ``min_region_mm2``; its position is the
   region's centroid on the surface.
@@ -40,6 +42,7 @@ class DefectConfig(BaseModel):
     match_m: float = Field(0.01, gt=0, description="a sighting within this of a screw is of it")
     min_region_mm2: float = Field(2500.0, ge=0, description="smaller not-flat regions are not reported")
     anomaly_sigma_mm: float = Field(0.5, ge=0, description="an anomaly centroid's own spread (1 mm grid)")
+    anomaly_samples: int = Field(64, ge=1, description="an anomaly's cells lifted onto the wall for its centroid")
 
 
 def _vec(p) -> tuple[float, float, float]:
@@ -94,11 +97,15 @@ class DefectMapper:
 
     def anomalies(self, dets: AnomalyDetections, topic: str) -> list[Defect]:
         normals = {g.surface: g.normal for g in dets.grids}
+        grids = {g.surface: k for k, g in enumerate(dets.grids)}
+        masks: dict[int, np.ndarray] = {}
         out = []
         for a in dets.accepted:
             on_wall = np.array(a.centroid_m)
             if a.surface in normals:  # the detector's centroid is on its surface's plane; the wall bulges
-                on_wall = self.model.onto_surface(on_wall, np.array(normals[a.surface]))
+                k = grids[a.surface]
+                labels = masks.setdefault(k, dets.mask(k))
+                on_wall = self._centroid_on_wall(on_wall, dets.grids[k], labels == a.label)
             out.append(Defect(id=a.id, kind=a.kind, source=f"{topic}:{a.id}", surface=a.surface,
                               position_m=_vec(self._place(on_wall)), believed_m=_vec(a.centroid_m),
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(a.surface),
@@ -112,6 +119,19 @@ class DefectMapper:
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(v.surface),
                               area_mm2=v.area_mm2, size_mm=v.height_mm))
         return out
+
+    def _centroid_on_wall(self, centroid: np.ndarray, grid, cells: np.ndarray) -> np.ndarray:
+        """The centroid of an anomaly's points on the wall: its cells (every so many of them) moved
+        along the normal onto the local model, their mean offset applied to the plane centroid."""
+        n = np.array(grid.normal)
+        rows, cols = np.nonzero(cells)
+        if not len(rows):
+            return self.model.onto_surface(centroid, n)
+        pick = np.unique(np.linspace(0, len(rows) - 1, min(len(rows), self.config.anomaly_samples)).astype(int))
+        on_plane = grid.world(rows[pick], cols[pick])
+        offsets = [float((self.model.onto_surface(p, n) - p) @ n) for p in on_plane]
+        offsets = [o for o in offsets if o != 0.0]  # 0: no model points there to say
+        return centroid + float(np.mean(offsets)) * n if offsets else self.model.onto_surface(centroid, n)
 
     def not_flat(self, report: GeometryReport, flatness: PointCloud, topic: str) -> list[Defect]:
         cells = flatness.xyz().astype(np.float64)
