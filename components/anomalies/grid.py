@@ -67,9 +67,7 @@ class Surface:
         return idx, row[idx] * self.width + col[idx]
 
     def world(self, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        s = (cols + 0.5) * self.px_m
-        t = (self.height - rows - 0.5) * self.px_m
-        return self.origin + s[:, None] * self.e_s + t[:, None] * self.e_t
+        return self.grid().world(rows, cols)
 
 
 def lift_pixels(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,

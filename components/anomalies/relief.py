@@ -12,6 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
+from scipy import ndimage
 
 
 
@@ -82,7 +83,7 @@ def relief_map(residual_sum: np.ndarray, count: np.ndarray, px_mm: float, cfg: R
     mask = (np.abs(residual) > cfg.relief_mm) & inner
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] * px_mm ** 2 < cfg.min_area_mm2) + 1
-    views = np.array([np.median(count[labels == i]) for i in range(1, n)]).reshape(-1)
+    views = np.asarray(ndimage.median(count, labels, np.arange(1, n)), float).reshape(-1)  # per piece, one pass
     lone = np.flatnonzero(views < cfg.min_views) + 1
     mask[np.isin(labels, np.concatenate([small, lone]))] = False
     return mask, residual
