@@ -2,8 +2,9 @@
 # anomalies on a close scan (the robot knowing only its site):
 #   1. explore the unknown room (frontiers, I_f), 2. reconstruct the mockup's volume in detail
 #   (next-best views by mean entropy), 3. segment it and scan the chosen faces square at 0.5 m.
-# Then the detectors: flatness and the corner angle on the dense cloud; a close scan at 0.38 m and
-# the surface anomalies on it (discoloration, cracks, volumetric defects; Dempster-Shafer fusion);
+# Then a close scan at 0.38 m; the detectors: flatness and the corner angle on the dense cloud of
+# both scans (more frames over each cell average out each frame's pose error); the surface anomalies
+# on the close scan (discoloration, cracks, volumetric defects; Dempster-Shafer fusion);
 # screws (Hough + CNN on every D415 frame of both scans) and their laser check. Last the registrar
 # (frames onto the local model by ICP, the local model onto the stage-1 site model by CICP, the
 # world-locked defect map) and the laser highlight of every defect. `qam run` writes report.json /
@@ -11,7 +12,7 @@
 #   python -m components.evaluate.coverage recordings/latest
 #   python -m components.evaluate.anomalies recordings/latest
 name: inspect
-description: the whole inspection - stages 1 -> 2 -> 3, geometry, close scan + surface anomalies, screws (lockstep)
+description: the whole inspection - stages 1 -> 2 -> 3, close scan, geometry, surface anomalies, screws (lockstep)
 seed: 7
 stop_when: [sequencer]
 duration_s: 5000
@@ -41,7 +42,7 @@ nodes:
     inputs: {capture: sim/captures, stage: sequencer/stage}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [explore, nbv, segment, scan, geometry, close_scan, anomalies, screws, register, highlight]}
+    config: {stages: [explore, nbv, segment, scan, close_scan, geometry, anomalies, screws, register, highlight]}
     inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status,
                       screw_check/status, close_scanner/status, anomalies/status, registrar/status,
                       highlight/status]}

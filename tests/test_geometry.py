@@ -173,3 +173,19 @@ def test_a_frame_edge_beside_the_board_is_not_taken_for_a_bulge():
     assert abs(fmap.not_flat_fraction(0.010) - true_frac) < 0.005
     unfiltered = flatness_map(pts[kept], plane, cell_m=0.01, step_m=None)
     assert unfiltered.max_deviation_m() > true_max + 0.015  # without the sheet rule the stud is the max
+
+
+def test_the_inspection_measures_the_geometry_on_the_frames_of_both_scans():
+    """The geometry stage comes after every stage whose D415 frames reach the dense cloud: each
+    frame carries its own posture's pose error (a millimetre), and on seed 7's recorded inspection
+    the stage-3 frames alone left a corner patch of wall_b a millimetre deep over 10 x 20 cm
+    (not flat +0.60 pp), with the close scan's frames over it +0.20 pp (README, geometry)."""
+    from pathlib import Path
+
+    from runtime.mission import load_mission
+
+    mission = load_mission(Path(__file__).resolve().parent.parent / "missions" / "inspect.yaml")
+    stages = next(n for n in mission.nodes if n.name == "sequencer").config["stages"]
+    assert stages.index("geometry") > stages.index("scan")
+    assert stages.index("geometry") > stages.index("close_scan")
+    assert stages.index("geometry") < stages.index("register")  # the registrar places its not-flat regions
