@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 from typing import Optional
@@ -145,8 +146,27 @@ def replay(recording: Path = typer.Argument(..., help="recording (.mcap or run f
            listen: str = typer.Option("tcp/127.0.0.1:7447", "--listen", help="zenoh endpoint to listen on"),
            connect: list[str] = typer.Option([], "--connect", help="zenoh endpoint(s) to join instead"),
            namespace: Optional[str] = typer.Option(None, "--namespace", help="bus namespace (default: the recording's)"),
-           jobs: int = typer.Option(2, "--jobs", help="with --verify: nodes re-run in parallel")) -> None:
-    """Publish a recording back onto the bus, or prove the run is reproducible (--verify)."""
+           jobs: int = typer.Option(2, "--jobs", help="with --verify: nodes re-run in parallel"),
+           rerun: Optional[str] = typer.Option(None, "--rerun", help="NODE[,NODE…]: re-run these nodes (today's code) on "
+                                               "the recorded inputs and write a new run folder (--out) with their outputs"),
+           out: Optional[Path] = typer.Option(None, "--out", help="with --rerun: the new run folder")) -> None:
+    """Publish a recording back onto the bus, prove the run is reproducible (--verify), or re-run
+    nodes on its inputs into a new run folder (--rerun NODE --out DIR)."""
+    if rerun is not None:
+        if verify or nodes:
+            raise QamError("--rerun takes its nodes itself; not with --verify")
+        if out is None:
+            raise QamError("--rerun needs --out DIR (a new run folder)")
+        from runtime.processes import child_env
+
+        names = [n for n in rerun.split(",") if n]
+        if not names:
+            raise QamError("--rerun needs at least one node name")
+        proc = subprocess.run([sys.executable, "-m", "runtime.rerun", str(recording), ",".join(names), str(out)],
+                              env=child_env())
+        raise typer.Exit(proc.returncode)
+    if out is not None:
+        raise QamError("--out is only taken with --rerun")
     if verify:
         from runtime.verify import verify_recording
 
@@ -197,6 +217,8 @@ def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights
                  scenes: Optional[int] = typer.Option(None, "--scenes", help="only the first N training scenes"),
                  epochs: int = typer.Option(14, "--epochs"),
                  steps: Optional[int] = typer.Option(None, "--steps", help="stop after this many steps (a smoke run)"),
+                 threads: int = typer.Option(2, "--threads", min=1, help="torch threads (the result is reproducible "
+                                             "for a given count; the card records it)"),
                  cache: Optional[Path] = typer.Option(Path("build/screw_dataset"), "--cache",
                                                       help="dataset cache folder ('' = regenerate)")) -> None:
     """The screw classifier (Xception-style CNN) on crops the simulator renders; writes weights and card.json."""
@@ -205,7 +227,7 @@ def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights
     from components.sim.screw_dataset import TRAIN_SEEDS, VALIDATION_SEEDS, load_or_build
 
     config = TrainConfig(seed=seed, data_seed=data_seed, views_per_scene=views, epochs=epochs, max_steps=steps,
-                         out=out or WEIGHTS_DIR)
+                         threads=threads, out=out or WEIGHTS_DIR)
     console = _console()
     folder = cache if cache and str(cache) not in ("", ".") else None
     console.info(f"dataset: {scenes or len(TRAIN_SEEDS)} training scenes + {len(VALIDATION_SEEDS)} held out, {views} views each"

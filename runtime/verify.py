@@ -165,9 +165,25 @@ class VerifySink:
     def done(self, detail: str) -> None:
         pass
 
+    def input_missing(self, what: str) -> None:
+        raise Diverged(f"{what} is not in the recording")
+
+    def output_missing(self, what: str) -> None:
+        raise Diverged(what)
+
 
 def verify_node(path: Path, node: str) -> NodeResult:
+    return replay_node(path, node, VerifySink)
+
+
+def replay_node(path: Path, node: str, make_sink, overlay: dict | None = None, store=None) -> NodeResult:
+    """Re-run ``node`` on its recorded inputs, in its recorded order; ``make_sink(node, incarnation,
+    events, store, result)`` decides what its outputs meet (a comparison, or a collector).
+    ``overlay``: {topic: {(source, incarnation, seq): payload}} taken instead of the recording for
+    those topics (the outputs of nodes re-run before this one). ``store``: the recorded inputs'
+    store class (:class:`LazyStore`)."""
     result = NodeResult(node)
+    overlay = overlay or {}
     with Recording(path) as rec:
         mission = load_mission_of(rec)
         spec = mission.node(node)
@@ -184,8 +200,8 @@ def verify_node(path: Path, node: str) -> NodeResult:
             for client, target in spec.calls.items():
                 relevant |= {f"{target}/request", f"{target}/reply"}
             codecs = {t: types[t].codec() for t in relevant if t in types and t in rec.topics}
-            sink = VerifySink(node, inc, events, LazyStore(rec, codecs), result)
-            scratch = Path(tempfile.mkdtemp(prefix=f"qam-verify-{node}-"))  # the node's artefacts go here
+            sink = make_sink(node, inc, events, (store or LazyStore)(rec, codecs), result)
+            scratch = Path(tempfile.mkdtemp(prefix=f"qam-replay-{node}-"))  # the node's artefacts go here
             ex = Executor(cls, spec, mission, inc, sink, run_dir=scratch)
             try:
                 ex.setup()
@@ -193,15 +209,18 @@ def verify_node(path: Path, node: str) -> NodeResult:
                     kind, name, src, src_inc, seq = events[sink.pos]
                     if kind == "in":
                         topic = name_to_topic[name]
-                        data = sink.store.take(topic, (src, src_inc, seq))
+                        data = (overlay[topic].get((src, src_inc, seq)) if topic in overlay
+                                else sink.store.take(topic, (src, src_inc, seq)))
                         if data is None:
-                            raise Diverged(f"input {name} {src}#{src_inc}:{seq} on {topic} is not in the recording")
-                        if not ex.handle(RawMessage(topic, data)):
+                            sink.input_missing(f"input {name} {src}#{src_inc}:{seq} on {topic}")
+                        elif not ex.handle(RawMessage(topic, data)):
                             raise Diverged(f"recorded input {topic} {src}:{seq} no longer validates")
                     elif kind == "step":
                         ex.step(seq)
                     elif kind == "start":
                         ex.start()
+                    elif kind == "out":
+                        sink.output_missing(f"event {sink.pos}: recording has {list(events[sink.pos])}, re-run produced nothing")
                     else:
                         raise Diverged(f"event {sink.pos}: recording has {list(events[sink.pos])}, re-run produced nothing")
                 result.events += len(events)

@@ -3,6 +3,7 @@ by the imperfect robot, the anomaly detector on every D415 frame, merged on the 
 'anomalies' stage starts) run once; its recording read back and compared with the truth masks."""
 from __future__ import annotations
 
+import json
 import re
 import shutil
 import subprocess
@@ -53,6 +54,57 @@ def test_replay_verify_reproduces_the_anomaly_detector(anomalies_run, tmp_path):
     proc = qam("replay", str(copy), "--verify", "anomalies", timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "\u2713 anomalies: " in proc.stdout + proc.stderr
+
+
+def test_a_rerun_of_the_unchanged_detector_writes_a_run_folder_with_the_same_outputs(anomalies_run, tmp_path):
+    out = tmp_path / "again"
+    proc = qam("replay", str(anomalies_run), "--rerun", "anomalies", "--out", str(out), timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    node = json.loads((out / "rerun.json").read_text())["nodes"][0]
+    assert node["recorded"] == node["published"] == node["identical"] >= 10 and node["error"] is None, node
+    for topic in ("anomalies/anomalies", "anomalies/frame", "sim/captures", "sequencer/summary"):
+        assert messages(out, topic) == messages(anomalies_run, topic), topic
+    assert (out / "report.json").exists() and (out / "scene" / "ground_truth.json").exists()
+
+
+def test_a_rerun_takes_todays_code_and_the_new_run_folder_is_evaluated_on_it(anomalies_run, tmp_path, monkeypatch):
+    """The detector changed since the run (here: it now finds nothing): its new outputs replace the
+    recorded ones in the new folder, the evaluator sees the change there, the run itself is untouched."""
+    from components.anomalies.pipeline import AnomalyPipeline
+    from runtime.console import Console
+    from runtime.rerun import rerun_recording
+
+    before = (anomalies_run / "recording.mcap").read_bytes()
+    recorded = AnomalyPipeline.result
+
+    def blind(self):
+        result = recorded(self)
+        result.anomalies = []
+        return result
+
+    monkeypatch.setattr(AnomalyPipeline, "result", blind)
+    out = tmp_path / "blind"
+    assert rerun_recording(anomalies_run, ["anomalies"], out, Console()) == 0
+    node = json.loads((out / "rerun.json").read_text())["nodes"][0]
+    assert node["published"] == node["recorded"] and node["identical"] < node["recorded"], node
+    assert "anomalies/anomalies" in node["first_difference"] or "anomalies/status" in node["first_difference"]
+    (result,) = messages(out, "anomalies/anomalies")
+    assert result["anomalies"] == [] and messages(anomalies_run, "anomalies/anomalies")[0]["anomalies"]
+    assert sorted(evaluate(out)["missed"]) == ["crack_00", "discoloration_00"]
+    assert (anomalies_run / "recording.mcap").read_bytes() == before
+
+
+def test_a_rerun_of_a_node_the_run_lacks_or_into_a_used_folder_is_refused(anomalies_run, tmp_path):
+    proc = qam("replay", str(anomalies_run), "--rerun", "nosuch", "--out", str(tmp_path / "x"))
+    assert proc.returncode != 0 and "no node 'nosuch'" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    used = tmp_path / "used"
+    used.mkdir()
+    (used / "keep.txt").write_text("mine")
+    proc = qam("replay", str(anomalies_run), "--rerun", "anomalies", "--out", str(used))
+    assert proc.returncode != 0 and "not an empty folder" in proc.stderr and "Traceback" not in proc.stderr
+    assert [p.name for p in used.iterdir()] == ["keep.txt"]
+    proc = qam("replay", str(anomalies_run), "--rerun", "anomalies")
+    assert proc.returncode != 0 and "needs --out" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_the_rerun_view_shows_the_anomalies(anomalies_run, tmp_path):
