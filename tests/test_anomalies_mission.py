@@ -84,10 +84,15 @@ def test_a_rerun_takes_todays_code_and_the_new_run_folder_is_evaluated_on_it(ano
 
     monkeypatch.setattr(AnomalyPipeline, "result", blind)
     out = tmp_path / "blind"
-    assert rerun_recording(anomalies_run, ["anomalies"], out, Console()) == 0
-    node = json.loads((out / "rerun.json").read_text())["nodes"][0]
+    # the sequencer after it: it takes the detector's new status, not the recorded one
+    assert rerun_recording(anomalies_run, ["anomalies", "sequencer"], out, Console()) == 0
+    node, sequencer = json.loads((out / "rerun.json").read_text())["nodes"]
     assert node["published"] == node["recorded"] and node["identical"] < node["recorded"], node
     assert "anomalies/anomalies" in node["first_difference"] or "anomalies/status" in node["first_difference"]
+    said = {s["stage"]: s["detail"] for s in messages(out, "sequencer/summary")}
+    assert said["anomalies"].startswith("0 anomalies"), said
+    assert not {s["stage"]: s["detail"] for s in messages(anomalies_run, "sequencer/summary")}["anomalies"].startswith("0 ")
+    assert sequencer["skipped_inputs"] == 0 and sequencer["identical"] < sequencer["recorded"], sequencer
     (result,) = messages(out, "anomalies/anomalies")
     assert result["anomalies"] == [] and messages(anomalies_run, "anomalies/anomalies")[0]["anomalies"]
     assert sorted(evaluate(out)["missed"]) == ["crack_00", "discoloration_00"]
