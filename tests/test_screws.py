@@ -49,7 +49,7 @@ def test_training_runs_a_few_steps_its_loss_falls_and_it_is_deterministic(tmp_pa
 
     data = screw_dataset.build([TRAIN_SEEDS[0]], 6, 5)
     assert data["y"].sum() >= 10 and (data["y"] == 0).sum() >= 30
-    config = TrainConfig(epochs=40, max_steps=40, batch=32, lr=3e-3, out=tmp_path / "a")
+    config = TrainConfig(epochs=40, max_steps=40, batch=32, lr=3e-3, threads=1, out=tmp_path / "a")  # the other core: the other test worker
     first = train(config, data, data, log=lambda m: None)
     losses = first["losses"]
     assert len(losses) == 40 and np.mean(losses[-8:]) < 0.6 * np.mean(losses[:8])
@@ -64,7 +64,7 @@ def test_training_runs_a_few_steps_its_loss_falls_and_it_is_deterministic(tmp_pa
 def test_qam_train_screws_writes_weights_and_a_card(tmp_path):
     from conftest import qam
 
-    proc = qam("train", "screws", "--scenes", "1", "--views", "3", "--steps", "4", "--epochs", "10",
+    proc = qam("train", "screws", "--scenes", "1", "--views", "3", "--steps", "4", "--epochs", "10", "--threads", "1",
                "--out", str(tmp_path), "--cache", "", timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     card = json.loads((tmp_path / "card.json").read_text())
