@@ -50,34 +50,10 @@ class Rerun:
         return {k: v for k, v in asdict(self).items() if k != "outputs"}
 
 
-class _TimedStore(LazyStore):
-    """The recorded inputs, remembering the log time of the last one taken (a new output's time)."""
-
-    def __init__(self, rec: Recording, codecs: dict[str, object]):
-        super().__init__(rec, codecs)
-        self.times: dict[tuple, int] = {}
-        self.last_ns = 0
-
-    def take(self, topic: str, key: tuple) -> bytes | None:
-        k = (topic, key)
-        while k not in self.buf:
-            m = next(self.it, None)
-            if m is None:
-                return None
-            try:
-                h = self.codecs[m.topic].decode_header(m.data)
-            except Exception:
-                continue
-            kk = (m.topic, (h.source, h.incarnation, h.seq))
-            self.buf[kk], self.times[kk] = m.data, m.log_time
-        self.last_ns = max(self.last_ns, self.times.pop(k))
-        return self.buf.pop(k)
-
-
 class RerunSink(VerifySink):
     """Collects what the re-run publishes; lets its outputs differ in number and content."""
 
-    def __init__(self, node, incarnation, events, store: _TimedStore, result, rerun: Rerun, recorded: dict):
+    def __init__(self, node, incarnation, events, store: LazyStore, result, rerun: Rerun, recorded: dict):
         super().__init__(node, incarnation, events, store, result)
         self.rerun, self.recorded = rerun, recorded  # recorded: {(topic, key): (payload, log time)}
 
@@ -133,7 +109,7 @@ def rerun_node(path: Path, node: str, overlay: dict[str, dict[tuple, bytes]]) ->
     def make_sink(name, inc, events, store, result):
         return RerunSink(name, inc, events, store, result, rerun, recorded)
 
-    result: NodeResult = replay_node(path, node, make_sink, overlay=overlay, store=_TimedStore)
+    result: NodeResult = replay_node(path, node, make_sink, overlay=overlay)
     rerun.error, rerun.events = result.error, result.events
     return rerun
 

@@ -64,7 +64,8 @@ class LazyStore:
     def __init__(self, rec: Recording, codecs: dict[str, object]):
         self.codecs = codecs
         self.it = rec.messages(topics=list(codecs))
-        self.buf: dict[tuple, bytes] = {}
+        self.buf: dict[tuple, tuple[bytes, int]] = {}
+        self.last_ns = 0  # the latest log time among the messages taken (``--rerun``: a new output's time)
 
     def take(self, topic: str, key: tuple) -> bytes | None:
         k = (topic, key)
@@ -76,8 +77,10 @@ class LazyStore:
                 h = self.codecs[m.topic].decode_header(m.data)
             except Exception:
                 continue  # a malformed sample someone put on the bus: no node consumed it
-            self.buf[(m.topic, (h.source, h.incarnation, h.seq))] = m.data
-        return self.buf.pop(k)
+            self.buf[(m.topic, (h.source, h.incarnation, h.seq))] = (m.data, m.log_time)
+        data, log_ns = self.buf.pop(k)
+        self.last_ns = max(self.last_ns, log_ns)
+        return data
 
 
 def _first_difference(a: bytes, b: bytes) -> str:
@@ -176,12 +179,11 @@ def verify_node(path: Path, node: str) -> NodeResult:
     return replay_node(path, node, VerifySink)
 
 
-def replay_node(path: Path, node: str, make_sink, overlay: dict | None = None, store=None) -> NodeResult:
+def replay_node(path: Path, node: str, make_sink, overlay: dict | None = None) -> NodeResult:
     """Re-run ``node`` on its recorded inputs, in its recorded order; ``make_sink(node, incarnation,
     events, store, result)`` decides what its outputs meet (a comparison, or a collector).
     ``overlay``: {topic: {(source, incarnation, seq): payload}} taken instead of the recording for
-    those topics (the outputs of nodes re-run before this one). ``store``: the recorded inputs'
-    store class (:class:`LazyStore`)."""
+    those topics (the outputs of nodes re-run before this one)."""
     result = NodeResult(node)
     overlay = overlay or {}
     with Recording(path) as rec:
@@ -200,7 +202,7 @@ def replay_node(path: Path, node: str, make_sink, overlay: dict | None = None, s
             for client, target in spec.calls.items():
                 relevant |= {f"{target}/request", f"{target}/reply"}
             codecs = {t: types[t].codec() for t in relevant if t in types and t in rec.topics}
-            sink = make_sink(node, inc, events, (store or LazyStore)(rec, codecs), result)
+            sink = make_sink(node, inc, events, LazyStore(rec, codecs), result)
             scratch = Path(tempfile.mkdtemp(prefix=f"qam-replay-{node}-"))  # the node's artefacts go here
             ex = Executor(cls, spec, mission, inc, sink, run_dir=scratch)
             try:
