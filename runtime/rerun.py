@@ -26,8 +26,10 @@ from runtime.console import Console
 from runtime.errors import QamError
 from runtime.mission import topic_types
 from runtime.recording import Recording, RecordingWriter, resolve_recording
-from runtime.verify import LazyStore, NodeResult, VerifySink, load_mission_of, replay_node
+from runtime.verify import LazyStore, NodeResult, VerifySink, load_mission_of, load_traces, replay_node
 from schemas.bulk import join_parts
+from schemas.header import Header
+from schemas.std import Trace
 
 RUN_FILES = ("scene", "mission.yaml", "mission.source.yaml")  # copied beside the new recording
 
@@ -45,9 +47,21 @@ class Rerun:
     events: int = 0
     first_difference: str | None = None
     outputs: list[tuple[str, tuple, bytes, int]] = field(default_factory=list, repr=False)  # topic, key, payload, log time
+    traces: dict[int, list] = field(default_factory=dict, repr=False)  # incarnation: the re-run's trace events
+    trace_times: dict[int, int] = field(default_factory=dict, repr=False)  # incarnation: its recorded trace's last log time
 
     def summary(self) -> dict:
-        return {k: v for k, v in asdict(self).items() if k != "outputs"}
+        return {k: v for k, v in asdict(self).items() if k not in ("outputs", "traces", "trace_times")}
+
+    def trace_messages(self) -> list[tuple[int, bytes]]:
+        """(log time, payload): the re-run's trace, one batch per incarnation, so that the new
+        folder's ``replay --verify`` checks today's outputs against today's order."""
+        out = []
+        for inc, events in sorted(self.traces.items()):
+            msg = Trace(node=self.node, incarnation=inc, first_index=0, events=events, final=True)
+            msg.header = Header(stamp_ns=self.trace_times.get(inc, 0), seq=0, source=self.node, incarnation=inc)
+            out.append((msg.header.stamp_ns, Trace.codec().encode(msg)))
+        return out
 
 
 class RerunSink(VerifySink):
@@ -56,6 +70,11 @@ class RerunSink(VerifySink):
     def __init__(self, node, incarnation, events, store: LazyStore, result, rerun: Rerun, recorded: dict):
         super().__init__(node, incarnation, events, store, result)
         self.rerun, self.recorded = rerun, recorded  # recorded: {(topic, key): (payload, log time)}
+        rerun.traces.setdefault(incarnation, [])
+
+    def trace(self, event) -> None:
+        self.rerun.traces[self.incarnation].append(list(event))
+        self._expect(tuple(event))
 
     def _expect(self, ev: tuple) -> None:
         if ev[0] == "out":  # an output: the recorded one in its place, if there was one, is replaced
@@ -104,13 +123,20 @@ def rerun_node(path: Path, node: str, overlay: dict[str, dict[tuple, bytes]]) ->
                 continue
             if h.source == node:
                 recorded[(m.topic, (h.source, h.incarnation, h.seq))] = (m.data, m.log_time)
-    rerun = Rerun(node, recorded=len(recorded))
+        rerun = Rerun(node, recorded=len(recorded))
+        recorded_traces = load_traces(rec, node)
+        for m in rec.messages(topics=[f"_trace/{node}"]):
+            inc = Trace.codec().decode_header(m.data).incarnation
+            rerun.trace_times[inc] = max(rerun.trace_times.get(inc, 0), m.log_time)
 
     def make_sink(name, inc, events, store, result):
         return RerunSink(name, inc, events, store, result, rerun, recorded)
 
     result: NodeResult = replay_node(path, node, make_sink, overlay=overlay)
     rerun.error, rerun.events = result.error, result.events
+    for inc, events in recorded_traces.items():  # an incarnation that failed where it failed before
+        if events and events[-1][0] == "fail" and rerun.traces.get(inc, [None])[-1:] != [list(events[-1])]:
+            rerun.traces.setdefault(inc, []).append(list(events[-1]))
     return rerun
 
 
@@ -151,8 +177,10 @@ def rerun_recording(path: str | Path, nodes: list[str], out: Path, console: Cons
 def _write(path: Path, out: Path, mission, reruns: list[Rerun], console: Console) -> None:
     """The recording again, every output topic of a re-run node (even one now silent) swapped."""
     types = topic_types(mission)
-    replaced = {t for r in reruns for t in output_topics(mission, r.node)}
-    new = sorted(((ns, topic, payload) for r in reruns for topic, _, payload, ns in r.outputs), key=lambda x: x[0])
+    replaced = {t for r in reruns for t in output_topics(mission, r.node)} | {f"_trace/{r.node}" for r in reruns}
+    new = [(ns, topic, payload) for r in reruns for topic, _, payload, ns in r.outputs]
+    new += [(ns, f"_trace/{r.node}", payload) for r in reruns for ns, payload in r.trace_messages()]
+    new.sort(key=lambda x: x[0])
     out.mkdir(parents=True, exist_ok=True)
     writer = RecordingWriter(out / "recording.mcap")
     with Recording(path) as rec:

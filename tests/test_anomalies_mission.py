@@ -68,27 +68,34 @@ def test_a_rerun_of_the_unchanged_detector_writes_a_run_folder_with_the_same_out
 
 
 def test_a_rerun_takes_todays_code_and_the_new_run_folder_is_evaluated_on_it(anomalies_run, tmp_path, monkeypatch):
-    """The detector changed since the run (here: it now finds nothing): its new outputs replace the
-    recorded ones in the new folder, the evaluator sees the change there, the run itself is untouched."""
+    """The detector changed since the run (here: it now finds nothing and publishes no per-frame
+    regions): its new outputs replace the recorded ones in the new folder, the evaluator sees the
+    change there, ``--verify`` of the new folder holds with today's code, the run is untouched."""
+    from components.anomalies.node import AnomalyDetector
     from components.anomalies.pipeline import AnomalyPipeline
     from runtime.console import Console
     from runtime.rerun import rerun_recording
+    from runtime.verify import verify_node
 
     before = (anomalies_run / "recording.mcap").read_bytes()
-    recorded = AnomalyPipeline.result
+    recorded_result, recorded_publish = AnomalyPipeline.result, AnomalyDetector.publish
 
     def blind(self):
-        result = recorded(self)
+        result = recorded_result(self)
         result.anomalies = []
         return result
 
+    def no_frames(self, output, msg):
+        return None if output == "frame" else recorded_publish(self, output, msg)
+
     monkeypatch.setattr(AnomalyPipeline, "result", blind)
+    monkeypatch.setattr(AnomalyDetector, "publish", no_frames)
     out = tmp_path / "blind"
     # the sequencer after it: it takes the detector's new status, not the recorded one
     assert rerun_recording(anomalies_run, ["anomalies", "sequencer"], out, Console()) == 0
     node, sequencer = json.loads((out / "rerun.json").read_text())["nodes"]
-    assert node["published"] == node["recorded"] and node["identical"] < node["recorded"], node
-    assert "anomalies/anomalies" in node["first_difference"] or "anomalies/status" in node["first_difference"]
+    assert 0 < node["published"] < node["recorded"] and node["identical"] == 0, node
+    assert messages(out, "anomalies/frame") == [] and messages(anomalies_run, "anomalies/frame")
     said = {s["stage"]: s["detail"] for s in messages(out, "sequencer/summary")}
     assert said["anomalies"].startswith("0 anomalies"), said
     assert not {s["stage"]: s["detail"] for s in messages(anomalies_run, "sequencer/summary")}["anomalies"].startswith("0 ")
@@ -96,6 +103,8 @@ def test_a_rerun_takes_todays_code_and_the_new_run_folder_is_evaluated_on_it(ano
     (result,) = messages(out, "anomalies/anomalies")
     assert result["anomalies"] == [] and messages(anomalies_run, "anomalies/anomalies")[0]["anomalies"]
     assert sorted(evaluate(out)["missed"]) == ["crack_00", "discoloration_00"]
+    check = verify_node(out / "recording.mcap", "anomalies")  # its trace is the re-run's: fewer outputs
+    assert check.ok and check.total == node["published"], check
     assert (anomalies_run / "recording.mcap").read_bytes() == before
 
 
