@@ -16,6 +16,7 @@ from schemas.scene import SceneSpec
 from schemas.site import NominalSurface
 
 WALL_B = NominalSurface(id="wall_b", start_m=(3.6, 1.6), end_m=(3.6, 0.855), height_m=1.98)
+WALL_A = NominalSurface(id="wall_a", start_m=(2.1, 1.6), end_m=(3.6, 1.6), height_m=1.98)
 
 
 @pytest.fixture(scope="module")
@@ -25,12 +26,14 @@ def wall():
 
 
 # the module beside the camera as on the kit (12 cm one way, 7.5 the other), turned a little off
-# parallel and rolled; the spots: mid-wall, at the foot, over the stain (brown, not red)
-@pytest.mark.parametrize("s, t", [(0.40, 1.20), (0.30, 0.20), (0.19, 0.25)])
-def test_the_cross_the_sim_draws_is_found_where_the_beam_meets_the_wall(wall, s, t):
+# parallel and rolled; the spots: mid-wall, at the foot, over the stain (brown, not red), and 1.5 cm
+# from wall_a's free end
+@pytest.mark.parametrize("face, s, t", [(WALL_B, 0.40, 1.20), (WALL_B, 0.30, 0.20), (WALL_B, 0.19, 0.25),
+                                        (WALL_A, 0.05, 0.7)])
+def test_the_cross_the_sim_draws_is_found_where_the_beam_meets_the_wall(wall, face, s, t):
     scene, caster, unit = wall
     rng = np.random.default_rng(3)
-    eye, R = look_at_face(WALL_B, s, t, 0.35)
+    eye, R = look_at_face(face, s, t, 0.35)
     module_R = R @ cv2.Rodrigues(np.array([0.03, -0.05, 0.4]))[0]
     module_o = eye + R @ np.array([-0.02, -0.03, 0.01])
     light = color.random_light(rng, scene.spec.room.origin_m, scene.spec.room.size_m)
@@ -45,8 +48,28 @@ def test_the_cross_the_sim_draws_is_found_where_the_beam_meets_the_wall(wall, s,
     found = find_cross(lit)
     assert found is not None
     # the crossing's ray meets the wall where the beam does (pixel (0, 0) spans 0..1 in the sim's K)
-    spot = on_wall(found + 0.5, unit.true_K, np.zeros(5), pose, hit, np.array([-1.0, 0.0, 0.0]))
+    normal = np.array([-1.0, 0.0, 0.0]) if face is WALL_B else np.array([0.0, -1.0, 0.0])
+    spot = on_wall(found + 0.5, unit.true_K, np.zeros(5), pose, hit, normal)
     assert np.linalg.norm(spot - hit) < 0.4e-3, (spot, hit)
+
+
+def _lines(segments) -> np.ndarray:
+    img = np.full((360, 640, 3), (95, 95, 100), np.uint8)
+    for a, b in segments:
+        cv2.line(img, a, b, (250, 90, 80), 2)
+    return img
+
+
+def test_a_cross_whose_fan_passed_the_boards_end_is_found_where_its_lines_really_meet():
+    """Seed 11's highlight of the screws 2 cm from wall_a's free end (the frame as recorded): the
+    cross sits at the image's foot, where the horizontal line and the vertical line's short lower
+    part meet on the board; the vertical fan's upper part passed the board's end and lit the room
+    metres away, 133 px to the side. That far part is the strongest line; its crossing with the
+    horizontal one is no cross (the servo aimed 67 mm off)."""
+    far, horizontal, lower = ((344, 0), (344, 178)), ((200, 343), (639, 343)), ((477, 315), (477, 359))
+    found = find_cross(_lines([far, horizontal, lower]))
+    assert found is not None and np.linalg.norm(found - [477, 343]) < 1.5, found
+    assert find_cross(_lines([far, horizontal])) is None  # two lines that do not meet: no cross
 
 
 def test_a_dark_heads_centre_is_found_to_a_fraction_of_a_pixel_from_a_rough_guess():

@@ -4,7 +4,8 @@
 and screws have no such lines) are the cross's; OpenCV's standard Hough
 transform proposes the strongest line and the strongest at least ``min_angle_deg`` from it, each
 is refitted to the pixels within ``band_px`` of it (``cv2.fitLine``, Huber), and the two fits'
-intersection is the cross, to a fraction of a pixel. ``nearest_head``: the screw head in the
+intersection is the cross, to a fraction of a pixel, if both lines' pixels reach it (else the
+next strongest pair). ``nearest_head``: the screw head in the
 same frame, the lines painted out first (``cv2.inpaint``), as the screw detector's Hough
 circles propose them, nearest where the head is expected. ``on_wall``: a pixel's ray, through
 the published intrinsics and the believed camera pose, meets the wall's plane. Written here: the
@@ -28,10 +29,15 @@ def laser_pixels(rgb: np.ndarray, min_excess: int = 60) -> np.ndarray:
 
 
 def find_cross(rgb: np.ndarray, min_excess: int = 60, min_pixels: int = 40, band_px: float = 2.5,
-               min_angle_deg: float = 45.0, local_px: float = 40.0) -> np.ndarray | None:
+               min_angle_deg: float = 45.0, local_px: float = 40.0, reach_px: float = 8.0,
+               candidates: int = 6) -> np.ndarray | None:
     """(u, v) of the cross in ``rgb`` (h, w, 3 uint8), or None when its two lines are not both there.
     The lines are fitted within ``local_px`` of the Hough lines' crossing: at an inside corner a
-    line bends onto the other wall, and its far part would pull the fit."""
+    line bends onto the other wall, and its far part would pull the fit. Both fitted lines must
+    have pixels within ``reach_px`` of their crossing: where one fan meets something else first
+    (the cross off the board's free end, a line on an object below), two lines that do not meet
+    in the image would otherwise give a crossing where there is no cross (seed 11: 67 mm off). The
+    strongest lines are tried in pairs (``candidates`` of each direction) until one meets."""
     mask = laser_pixels(rgb, min_excess)
     if int(mask.sum()) < min_pixels:
         return None
@@ -39,12 +45,17 @@ def find_cross(rgb: np.ndarray, min_excess: int = 60, min_pixels: int = 40, band
     if lines is None:
         return None
     lines = lines[:, 0, :]
-    first = lines[0]
-    apart = np.abs(((lines[:, 1] - first[1]) + np.pi / 2) % np.pi - np.pi / 2) >= np.radians(min_angle_deg)
-    if not apart.any():
-        return None
-    second = lines[np.flatnonzero(apart)[0]]
     ys, xs = np.nonzero(mask)
+    for first in lines[:candidates]:
+        apart = np.abs(((lines[:, 1] - first[1]) + np.pi / 2) % np.pi - np.pi / 2) >= np.radians(min_angle_deg)
+        for second in lines[np.flatnonzero(apart)[:candidates]]:
+            found = _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px)
+            if found is not None:
+                return found
+    return None
+
+
+def _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px) -> np.ndarray | None:
     normals = np.array([[np.cos(t), np.sin(t)] for t in (first[1], second[1])])
     rough = np.linalg.solve(normals, np.array([first[0], second[0]]))
     local = np.hypot(xs - rough[0], ys - rough[1]) <= local_px
@@ -55,10 +66,18 @@ def find_cross(rgb: np.ndarray, min_excess: int = 60, min_pixels: int = 40, band
             return None
         pts = np.column_stack([xs[near], ys[near]]).astype(np.float32)
         vx, vy, x0, y0 = cv2.fitLine(pts, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-        fits.append((np.array([x0, y0], float), np.array([vx, vy], float)))
-    (p1, d1), (p2, d2) = fits
+        d = np.array([vx, vy], float)
+        along = (pts - [x0, y0]) @ d
+        # a line, along the Hough line: not the other line's few pixels inside this one's band
+        if abs(d @ [np.cos(theta), np.sin(theta)]) > np.sin(np.radians(10)) or np.ptp(along) < 2 * reach_px:
+            return None
+        fits.append((np.array([x0, y0], float), d, pts))
+    (p1, d1, pts1), (p2, d2, pts2) = fits
     a = np.linalg.solve(np.column_stack([d1, -d2]), p2 - p1)
-    return p1 + a[0] * d1
+    cross = p1 + a[0] * d1
+    if min(np.hypot(*(pts - cross).T).min() for pts in (pts1, pts2)) > reach_px:
+        return None
+    return cross
 
 
 def nearest_head(rgb: np.ndarray, expected_px: np.ndarray, within_px: float, radius_px: tuple[float, float],
