@@ -14,6 +14,10 @@ the inputs was never recorded). The nodes downstream that are not re-run keep th
 
 Each re-run output is logged at the time of the recorded output with its identity, or, if it is
 new, just after the input that the re-run node had last taken.
+
+Meant for the nodes the world does not answer (detectors, the registrar, the mapper): a node in a
+loop with the sim (a planner, the arm, the highlight) is re-run on the world's recorded answers to
+its old commands, which is what ``--verify`` needs and not what a changed planner would have met.
 """
 from __future__ import annotations
 
