@@ -116,8 +116,7 @@ def bench_anomalies(unit, shots) -> dict:
     2-D steps alone (blur, CLAHE, Canny, morphology): what the refinement, the lasers' fusion, the
     3-D residual and the merge onto the wall cost on top."""
     from components.anomalies.edges import EdgeConfig, dense_edges, detect
-    from components.anomalies.pipeline import PipelineConfig
-    from components.anomalies.relief import ReliefConfig, depth_residual
+    from components.anomalies.pipeline import AnomalyPipeline, PipelineConfig
     from components.sensing.depth import fused_depth
     from components.anomalies.creases import creases
     from components.anomalies.grid import Surface
@@ -129,6 +128,7 @@ def bench_anomalies(unit, shots) -> dict:
     face = NominalSurface(id="wall_a", start_m=(2.1, 1.6), end_m=(3.6, 1.6), height_m=1.98)
     cfg = PipelineConfig()
     votes = SurfaceVotes([Surface.of_patch("wall_a", Patch.of_nominal(0, face), cfg.mm_per_px, cfg.margin_m)])
+    pipe = AnomalyPipeline(cfg, [])  # its 3-D residual step alone
     steps = {k: [] for k in ("paper_2d", "fused_depth", "creases", "detect", "residual", "merge", "total")}
     for rgb, depth, T in shots:
         t0 = time.perf_counter()
@@ -140,7 +140,7 @@ def bench_anomalies(unit, shots) -> dict:
         t3 = time.perf_counter()
         r = detect(rgb, fused, K, cfg.edges, exclude=off)
         t4 = time.perf_counter()
-        res = depth_residual(np.where(creases(fused, K, margin_mm=35), 0.0, fused), K, ReliefConfig())
+        res = pipe.residual(depth, fused, K)
         t5 = time.perf_counter()
         votes.add(r.mask, r.valid, fused, K, D, T, r.reliability, r.coverage, res)
         t6 = time.perf_counter()

@@ -3,6 +3,7 @@ surfaces' (s, t) grids, the 3-D relief, Dempster-Shafer fusion (by hand and unde
 the twins without anomalies where nothing may be found."""
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -232,7 +233,8 @@ def test_relief_finds_a_screw_head_standing_out_and_nothing_on_a_plane():
     K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
     rng = np.random.default_rng(0)
     plane = 0.38 + 0.0004 * (np.arange(640)[None, :] - 320) / 10 + rng.normal(0, 0.0003, (360, 640))
-    assert np.abs(depth_residual(plane, K, ReliefConfig())).max() < 2.0
+    flat = depth_residual(plane, K, ReliefConfig())
+    assert np.nanmax(np.abs(flat)) < 2.0 and 0.75 < np.isfinite(flat).mean() < 0.95  # all but the border judged
     head = plane.copy()
     v, u = np.mgrid[0:360, 0:640]
     head[(u - 320) ** 2 + (v - 180) ** 2 <= 5 ** 2] -= 0.003  # 3 mm proud, 8.5 mm across at 0.38 m
@@ -256,16 +258,16 @@ def test_a_walls_edge_its_flying_pixels_and_a_step_across_the_frame_corner_give_
     edge[:, 622:] = 0.0  # beyond the board's edge: too far, cut
     for c, dz in ((622, 0.032), (624, 0.001), (626, 0.067)):
         edge[:, c] = plane[:, c] + dz  # flying pixels, mixed depths at the edge
-    edge[v + (639 - u) < 40] += 0.018  # the far surface across the frame's top-right corner
+    edge[v + (639 - u) < 120] += 0.018  # the far surface across the frame's top-right corner
     head = (u - 300) ** 2 + (v - 180) ** 2 <= 5 ** 2
     edge[head] -= 0.004
     cfg = ReliefConfig()
     plain = depth_residual(edge, K, cfg)
     off = steps(edge, K, cfg.step_mm, margin_mm=cfg.corner_margin_mm)
     kept = depth_residual(np.where(off, 0.0, edge), K, cfg)
-    beside_edge, beside_corner = (u > 590) & (u < 622), (v + (639 - u) >= 40) & (v + (639 - u) < 60)
-    assert np.abs(plain[beside_edge]).max() > 2.0 and np.abs(plain[beside_corner]).max() > 2.0  # what it tells apart
-    assert np.abs(kept[beside_edge | beside_corner]).max() < 2.0
+    beside_edge, beside_corner = (u > 590) & (u < 622), (v + (639 - u) >= 120) & (v + (639 - u) < 140)
+    assert np.nanmax(np.abs(plain[beside_edge])) > 2.0 and np.nanmax(np.abs(plain[beside_corner])) > 2.0  # what it tells apart
+    assert not (np.abs(kept[beside_edge | beside_corner]) > 2.0).any()  # judged within 2 mm, or not judged
     assert not off[head].any() and kept[180, 300] == pytest.approx(4.0, abs=0.8)
 
 
@@ -335,3 +337,60 @@ def test_a_crack_beside_a_taped_joint_is_the_crack_not_the_band_between_them(s, 
     board = np.median(grey[regions.valid & ~regions.mask])
     assert regions.mask.sum() > 800  # ... the crack is found in it ...
     assert np.mean(grey[regions.mask] < board - 20) > 0.95  # ... and is all the mask is
+
+
+def test_an_oblique_wall_with_a_band_and_a_corner_strip_without_depth_gives_no_relief():
+    """A flat wall seen 30 deg off square (depth rising ~0.6 mm a pixel across the frame), the
+    D415's left band and a strip at an inside corner without depth: depth itself curves across
+    such a view, so a plane fitted in depth stands ~1 mm off in the middle and more at the borders
+    (seed 11's false 3-D defect, -2.7 mm along the corner strip); in inverse depth it is exact. A
+    4 mm head on the same wall keeps its relief."""
+    K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
+    rng = np.random.default_rng(4)
+    v, u = np.mgrid[0:360, 0:640]
+    th = np.radians(30)
+    wall = 0.33 / (np.cos(th) - np.sin(th) * (u - 320) / 462)  # the plane's depth along each ray's z
+    depth = wall + rng.normal(0, 0.0003, wall.shape)
+    depth[:, :145] = 0.0  # the D415's left band
+    depth[:, 500:600] = 0.0  # the inside corner's strip (``creases``)
+    r = depth_residual(depth, K, ReliefConfig())
+    judged = np.isfinite(r)
+    assert np.isnan(r[:, :145]).all() and np.isnan(r[:, 500:600]).all() and judged.mean() > 0.45
+    assert np.abs(r[judged]).max() < 1.5 and abs(np.median(r[judged])) < 0.1
+    # what it tells apart: the same fit in depth
+    z = np.where(depth > 0, depth - 0.4, 0.0)
+    f = (depth > 0).astype(float)
+    sigma = 25 / (1000 * 0.4 / 462)
+    g = lambda a: cv2.GaussianBlur(a, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)  # noqa: E731
+    x, y = (u - 320) / sigma, (v - 180) / sigma
+    A = np.stack([np.stack([g(f), g(x * f), g(y * f)], -1), np.stack([g(x * f), g(x * x * f), g(x * y * f)], -1),
+                  np.stack([g(y * f), g(x * y * f), g(y * y * f)], -1)], -2)[judged] + np.eye(3) * 1e-9
+    coef = np.linalg.solve(A, np.stack([g(z), g(x * z), g(y * z)], -1)[judged][..., None])[..., 0]
+    in_depth = 1000 * (coef[:, 0] + coef[:, 1] * x[judged] + coef[:, 2] * y[judged] - z[judged])
+    assert np.median(in_depth) > 0.3 and np.abs(in_depth).max() > 2.0
+    head = (u - 300) ** 2 + (v - 180) ** 2 <= 5 ** 2
+    depth[head] -= 0.004
+    assert depth_residual(depth, K, ReliefConfig())[180, 300] == pytest.approx(4.0, abs=0.8)
+
+
+def test_the_stereos_filled_holes_are_no_3d_evidence():
+    """The fused depth fills the stereo's holes (here the D415's left band) from a plane; on a
+    bulging wall the fill's seam is a step. The pipeline's 3-D evidence judges only what the stereo
+    measured: nothing beyond the 2 mm threshold; with the fill, the seam stands out."""
+    from components.anomalies.pipeline import AnomalyPipeline, PipelineConfig
+    from components.sensing.depth import fused_depth
+
+    K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
+    rng = np.random.default_rng(5)
+    v, u = np.mgrid[0:360, 0:640]
+    X, Y = (u - 320) * 0.38 / 462, (v - 180) * 0.38 / 462
+    wall = 0.38 - 0.028 * np.exp(-((X - 0.05) ** 2 + Y ** 2) / (2 * 0.17 ** 2))  # a bulge, 28 mm at its crown
+    stereo = wall + rng.normal(0, 0.0003, wall.shape)
+    stereo[:, :145] = np.nan
+    fused, _ = fused_depth(stereo, K, np.zeros(5), np.eye(4), None, max_depth_m=1.0)
+    assert (fused[:, :145] > 0).all()  # filled
+    r = AnomalyPipeline(PipelineConfig(), []).residual(stereo, fused, K)
+    judged = np.isfinite(r)
+    assert np.isnan(r[:, :145]).all() and judged.mean() > 0.5 and np.abs(r[judged]).max() < 2.0
+    with_fill = depth_residual(fused, K, ReliefConfig())
+    assert np.nanmax(np.abs(with_fill[:, 125:200])) > 2.0

@@ -80,7 +80,7 @@ class SurfaceVotes:
         points, pixel = lift_pixels(depth, K, D, world_from_camera, valid)
         flagged = mask.ravel()[pixel]
         cover = (coverage if coverage is not None else mask).ravel()[pixel].astype(np.float64)
-        residual = residual_mm.ravel()[pixel] if residual_mm is not None else np.zeros(len(pixel))
+        residual = residual_mm.ravel()[pixel] if residual_mm is not None else np.full(len(pixel), np.nan)
         # near the edge of what a frame saw, an anomaly is cut and its edges do not close: a frame
         # says "not an anomaly" only for the pixels at least ``judge_margin_px`` inside (it may
         # still say "anomaly" anywhere)
@@ -114,8 +114,10 @@ class SurfaceVotes:
             hit = flagged_in * 2 > pixels_in
             self.seen[k] += pixels_in > 0
             self.hits[k] += hit
-            self.residual_sum[k] += np.bincount(cell, weights=residual[idx], minlength=len(self.residual_sum[k]))
-            self.residual_count[k] += np.bincount(cell, minlength=len(self.residual_count[k])).astype(np.uint32)
+            judged_3d = np.isfinite(residual[idx])  # the residual's own border (a one-sided fit) is not judged
+            self.residual_sum[k] += np.bincount(cell[judged_3d], weights=residual[idx][judged_3d],
+                                                minlength=len(self.residual_sum[k]))
+            self.residual_count[k] += np.bincount(cell[judged_3d], minlength=len(self.residual_count[k])).astype(np.uint32)
             judged_cells = cell[judging[idx]]
             if len(judged_cells) < 3:
                 judged_cells = cell

@@ -50,14 +50,22 @@ class AnomalyPipeline:
         fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m)
         off_wall = creases(fused, K)
         regions = detect(rgb, fused, K, self.config.edges, exclude=off_wall)
-        # stereo rounds an inside corner over its matching window, and a wall's free edge or an
-        # occluder's outline is a step of its own: the 3-D evidence keeps farther off both
-        margin = self.config.relief.corner_margin_mm
-        off = creases(fused, K, margin_mm=margin) | steps(fused, K, self.config.relief.step_mm, margin_mm=margin)
-        residual = depth_residual(np.where(off, 0.0, fused), K, self.config.relief)
+        residual = self.residual(depth, fused, K)
         self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
                        regions.coverage, residual)
         return regions, fused, readings
+
+    def residual(self, stereo: np.ndarray, fused: np.ndarray, K: np.ndarray) -> np.ndarray:
+        """The frame's 3-D evidence (``depth_residual``, mm, NaN where not judged), from the fused
+        depth where the stereo measured it. Stereo rounds an inside corner over its matching window,
+        and a wall's free edge or an occluder's outline is a step of its own: it keeps farther off
+        both. The stereo's holes (and the D415's left band, a quarter of the image) are filled from
+        a plane in ``fused_depth``: no evidence, and the fill's seam with the wall reads as a step
+        (~2 mm along seed 11's views turned towards the inside corner)."""
+        margin = self.config.relief.corner_margin_mm
+        off = creases(fused, K, margin_mm=margin) | steps(fused, K, self.config.relief.step_mm, margin_mm=margin)
+        measured = np.isfinite(stereo) & (stereo > 0)
+        return depth_residual(np.where(off | ~measured, 0.0, fused), K, self.config.relief)
 
     def result(self) -> AnomalyDetections:
         return self.votes.result(self.config.edges.rule)

@@ -30,6 +30,10 @@ class ReliefConfig(BaseModel):
     min_views: int = Field(2, ge=1, description="a piece most of whose cells fewer frames measured is the stereo's "
                            "own (a frame's blob does not repeat in the next; seeds 3 and 7's false 3-D defects "
                            "were one frame's, the loose screw's two to five)")
+    min_support: float = Field(0.6, gt=0, lt=1, description="a pixel is judged only where this share of its "
+                               "smooth surface's Gaussian window has depth: nearer a frame's border, an excluded "
+                               "corner or a hole the local plane is fitted from one side and extrapolates the "
+                               "noise (0.6: ~6 mm off a straight border)")
     step_mm: float = Field(6.0, gt=0, description="a jump between neighbouring pixels beyond this, running 30 mm or "
                            "more, is a surface's edge, not a defect (a loose screw's head stands 2.5-5 mm proud)")
 
@@ -39,10 +43,15 @@ def depth_residual(fused: np.ndarray, K: np.ndarray, cfg: ReliefConfig) -> np.nd
     surface: a local plane fitted at every pixel to the valid depth around it with Gaussian weights
     ``smooth_mm`` wide on the wall (first-order normalised convolution: a zero-order, plain
     hole-aware blur would be biased by the wall's slope where its neighbourhood is one-sided, at
-    an edge or an excluded corner). Relative to each frame's own surface, so the frames' small pose
-    errors (a millimetre or two between views) do not show as steps where they overlap."""
+    an edge or an excluded corner). Fitted in inverse depth, which is linear in the pixel
+    coordinates for a plane, seen at any angle: depth itself curves across an oblique view (by
+    2 (dz/du)^2 / z per pixel^2, ~1 mm over the window for seed 11's view turned towards the
+    inside corner, and more from one side at a border). Relative to each frame's own surface, so the frames' small pose
+    errors (a millimetre or two between views) do not show as steps where they overlap. NaN where
+    not judged: no depth, or less than ``min_support`` of the window has depth (a one-sided fit,
+    near the image's border or an excluded region)."""
     valid = fused > 0
-    out = np.zeros(fused.shape)
+    out = np.full(fused.shape, np.nan)
     if valid.sum() < 100:
         return out
     z0 = float(np.median(fused[valid]))
@@ -51,16 +60,18 @@ def depth_residual(fused: np.ndarray, K: np.ndarray, cfg: ReliefConfig) -> np.nd
     y, x = np.mgrid[0:h, 0:w].astype(np.float64)
     x, y = (x - w / 2) / sigma, (y - h / 2) / sigma  # conditioned
     f = valid.astype(np.float64)
-    z = np.where(valid, fused - z0, 0.0)
-    g = lambda a: cv2.GaussianBlur(a, (0, 0), sigma)  # noqa: E731
+    z = np.where(valid, 1.0 / np.where(valid, fused, 1.0) - 1.0 / z0, 0.0)  # inverse depth, 1/m
+    # zeros beyond the image: its border is one-sided too (reflected data would hide it)
+    g = lambda a: cv2.GaussianBlur(a, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)  # noqa: E731
     s1, sx, sy, sxx, sxy, syy = g(f), g(x * f), g(y * f), g(x * x * f), g(x * y * f), g(y * y * f)
     sz, sxz, syz = g(z), g(x * z), g(y * z)
     A = np.stack([np.stack([s1, sx, sy], -1), np.stack([sx, sxx, sxy], -1), np.stack([sy, sxy, syy], -1)], -2)
     b = np.stack([sz, sxz, syz], -1)
     A += np.eye(3) * 1e-9
-    coef = np.linalg.solve(A[valid], b[valid][..., None])[..., 0]
-    smooth = coef[:, 0] + coef[:, 1] * x[valid] + coef[:, 2] * y[valid]
-    out[valid] = 1000 * (smooth - z[valid])
+    judged = valid & (s1 >= cfg.min_support)
+    coef = np.linalg.solve(A[judged], b[judged][..., None])[..., 0]
+    smooth = 1.0 / (1.0 / z0 + coef[:, 0] + coef[:, 1] * x[judged] + coef[:, 2] * y[judged])
+    out[judged] = 1000 * (smooth - fused[judged])
     return out
 
 
