@@ -128,10 +128,7 @@ def rerun_node(path: Path, node: str, overlay: dict[str, dict[tuple, bytes]]) ->
             if h.source == node:
                 recorded[(m.topic, (h.source, h.incarnation, h.seq))] = (m.data, m.log_time)
         rerun = Rerun(node, recorded=len(recorded))
-        recorded_traces = load_traces(rec, node)
-        for m in rec.messages(topics=[f"_trace/{node}"]):
-            inc = Trace.codec().decode_header(m.data).incarnation
-            rerun.trace_times[inc] = max(rerun.trace_times.get(inc, 0), m.log_time)
+        recorded_traces = load_traces(rec, node, rerun.trace_times)
 
     def make_sink(name, inc, events, store, result):
         return RerunSink(name, inc, events, store, result, rerun, recorded)

@@ -39,12 +39,16 @@ def load_mission_of(rec: Recording):
     return parse_mission(text.decode(), f"{rec.path}!mission.yaml")
 
 
-def load_traces(rec: Recording, node: str) -> dict[int, list[tuple]]:
-    """Trace events per incarnation, in order; raises if a batch is missing in the middle."""
+def load_traces(rec: Recording, node: str, last_log_ns: dict[int, int] | None = None) -> dict[int, list[tuple]]:
+    """Trace events per incarnation, in order; raises if a batch is missing in the middle.
+    ``last_log_ns``: filled with each incarnation's latest trace log time (``--rerun`` stamps the
+    new trace with it)."""
     batches: dict[int, list[Trace]] = {}
     for m in rec.messages(topics=[f"_trace/{node}"]):
         t = Trace.codec().decode(m.data)
         batches.setdefault(t.incarnation, []).append(t)
+        if last_log_ns is not None:
+            last_log_ns[t.incarnation] = max(last_log_ns.get(t.incarnation, 0), m.log_time)
     out = {}
     for inc, bs in sorted(batches.items()):
         bs.sort(key=lambda t: t.first_index)
