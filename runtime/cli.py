@@ -215,6 +215,9 @@ def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights
                  data_seed: int = typer.Option(1, "--data-seed", help="poses, lights and lens draws of the dataset"),
                  views: int = typer.Option(100, "--views", help="camera views per training scene"),
                  scenes: Optional[int] = typer.Option(None, "--scenes", help="only the first N training scenes"),
+                 hard_negatives: float = typer.Option(4.0, "--hard-negatives", min=0,
+                                                      help="the training scenes' nail heads, specks and holes, "
+                                                           "times the default scene's"),
                  epochs: int = typer.Option(14, "--epochs"),
                  steps: Optional[int] = typer.Option(None, "--steps", help="stop after this many steps (a smoke run)"),
                  threads: int = typer.Option(2, "--threads", min=1, help="torch threads (the result is reproducible "
@@ -226,13 +229,14 @@ def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights
     from components.screws.train import TrainConfig, train
     from components.sim.screw_dataset import TRAIN_SEEDS, VALIDATION_SEEDS, load_or_build
 
-    config = TrainConfig(seed=seed, data_seed=data_seed, views_per_scene=views, epochs=epochs, max_steps=steps,
+    config = TrainConfig(seed=seed, data_seed=data_seed, views_per_scene=views, hard_negatives=hard_negatives, epochs=epochs, max_steps=steps,
                          threads=threads, out=out or WEIGHTS_DIR)
     console = _console()
     folder = cache if cache and str(cache) not in ("", ".") else None
     console.info(f"dataset: {scenes or len(TRAIN_SEEDS)} training scenes + {len(VALIDATION_SEEDS)} held out, {views} views each"
                  f"{'' if folder is None else f' (cached in {folder})'}")
-    data = load_or_build(TRAIN_SEEDS[:scenes] if scenes else TRAIN_SEEDS, views, data_seed, folder)
+    data = load_or_build(TRAIN_SEEDS[:scenes] if scenes else TRAIN_SEEDS, views, data_seed, folder,
+                         hard_negatives=hard_negatives)
     held_out = load_or_build(VALIDATION_SEEDS, views, data_seed + 1, folder)
     result = train(config, data, held_out, log=console.info)
     h = result["card"]["held_out"]

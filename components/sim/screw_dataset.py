@@ -8,7 +8,8 @@ does. The detector's own Hough proposer runs on it; each candidate is labelled f
 ray cast hits them): a screw when its centre is within ``0.6 r`` of a visible screw's. Beside
 the Hough candidates, every visible screw and distractor is also cropped directly (jittered), and
 plain board at random, so that the classes and the hard negatives (nail heads, specks, holes)
-are all well represented. This module holds truth, so it lives with the simulator; the trainer
+are all well represented; ``hard_negatives`` multiplies the training scenes' nail heads, specks
+and holes (the held-out scene keeps the mission's counts). This module holds truth, so it lives with the simulator; the trainer
 (``components.screws.train``) only sees the crops and labels.
 """
 from __future__ import annotations
@@ -26,7 +27,7 @@ from components.screws.hough import HoughConfig, propose
 from components.sim import color, sensors
 from components.sim.cameras import D415, CameraUnit
 from components.sim.render import Raycaster
-from schemas.scene import SceneSpec
+from schemas.scene import DistractorSpec, SceneSpec
 
 TRAIN_SEEDS = tuple(range(10_001, 10_009))
 VALIDATION_SEEDS = (10_101,)
@@ -83,9 +84,16 @@ def render_d415(scene, caster: Raycaster, unit: CameraUnit, eye: np.ndarray, R: 
     return rgb, sensors.d415_depth(hits, radiance, unit, light, rng), hits
 
 
+def scene_spec(hard_negatives: float = 1.0) -> SceneSpec:
+    """The default scene with ``hard_negatives`` times its screw-like distractors."""
+    d = DistractorSpec()
+    return SceneSpec(distractors=d.model_copy(update={k: int(round(getattr(d, k) * hard_negatives))
+                                                      for k in ("nails", "specks", "holes")}))
+
+
 def scene_crops(seed: int, views: int, rng: np.random.Generator, hough: HoughConfig = HoughConfig(),
-                scale: float = 0.5, negatives_per_view: int = 30) -> Crops:
-    scene = generate(SceneSpec(), seed)
+                scale: float = 0.5, negatives_per_view: int = 30, hard_negatives: float = 1.0) -> Crops:
+    scene = generate(scene_spec(hard_negatives), seed)
     caster = Raycaster(scene.meshes)
     names = np.array(caster.object_names + [""])
     unit = CameraUnit.build(D415.scaled(scale), rng, D415.width)
@@ -156,14 +164,14 @@ def scene_crops(seed: int, views: int, rng: np.random.Generator, hough: HoughCon
 
 
 def _one_scene(args) -> dict[str, np.ndarray]:
-    scene_seed, views, seed = args
-    return scene_crops(scene_seed, views, np.random.default_rng([seed, scene_seed])).arrays()
+    scene_seed, views, seed, hard_negatives = args
+    return scene_crops(scene_seed, views, np.random.default_rng([seed, scene_seed]), hard_negatives=hard_negatives).arrays()
 
 
-def build(seeds, views_per_scene: int, seed: int, workers: int = 1) -> dict[str, np.ndarray]:
+def build(seeds, views_per_scene: int, seed: int, workers: int = 1, hard_negatives: float = 1.0) -> dict[str, np.ndarray]:
     """Crops of all ``seeds``' scenes; ``seed`` drives the poses, lights and lens draws (one
     stream per scene, so ``workers`` processes give the same data as one)."""
-    jobs = [(int(s), views_per_scene, seed) for s in seeds]
+    jobs = [(int(s), views_per_scene, seed, hard_negatives) for s in seeds]
     if workers > 1 and len(jobs) > 1:
         from concurrent.futures import ProcessPoolExecutor
 
@@ -175,14 +183,16 @@ def build(seeds, views_per_scene: int, seed: int, workers: int = 1) -> dict[str,
     return {**out, "kind_names": np.array(KINDS), "seeds": np.array(list(seeds), np.int64)}
 
 
-def load_or_build(seeds, views_per_scene: int, seed: int, cache: Path | None, workers: int = 2) -> dict[str, np.ndarray]:
+def load_or_build(seeds, views_per_scene: int, seed: int, cache: Path | None, workers: int = 2,
+                  hard_negatives: float = 1.0) -> dict[str, np.ndarray]:
     """``build``, kept as ``.npz`` under ``cache`` (None: always build)."""
-    name = f"crops_{'-'.join(map(str, seeds))}_{views_per_scene}_{seed}.npz"
+    extra = "" if hard_negatives == 1.0 else f"_hn{hard_negatives:g}"
+    name = f"crops_{'-'.join(map(str, seeds))}_{views_per_scene}_{seed}{extra}.npz"
     path = None if cache is None else Path(cache) / name
     if path is not None and path.exists():
         with np.load(path) as z:
             return dict(z)
-    data = build(seeds, views_per_scene, seed, workers)
+    data = build(seeds, views_per_scene, seed, workers, hard_negatives)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(path, **data)
