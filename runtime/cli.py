@@ -215,7 +215,7 @@ def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights
                  data_seed: int = typer.Option(1, "--data-seed", help="poses, lights and lens draws of the dataset"),
                  views: int = typer.Option(100, "--views", help="camera views per training scene"),
                  scenes: Optional[int] = typer.Option(None, "--scenes", help="only the first N training scenes"),
-                 hard_negatives: float = typer.Option(4.0, "--hard-negatives", min=0,
+                 hard_negatives: float = typer.Option(4.0, "--hard-negatives", min=0, max=10,
                                                       help="the training scenes' nail heads, specks and holes, "
                                                            "times the default scene's"),
                  epochs: int = typer.Option(14, "--epochs"),
@@ -229,7 +229,8 @@ def train_screws(out: Optional[Path] = typer.Option(None, "--out", help="weights
     from components.screws.train import TrainConfig, train
     from components.sim.screw_dataset import TRAIN_SEEDS, VALIDATION_SEEDS, load_or_build
 
-    config = TrainConfig(seed=seed, data_seed=data_seed, views_per_scene=views, hard_negatives=hard_negatives, epochs=epochs, max_steps=steps,
+    config = TrainConfig(seed=seed, data_seed=data_seed, views_per_scene=views, hard_negatives=hard_negatives,
+                         epochs=epochs, max_steps=steps,
                          threads=threads, out=out or WEIGHTS_DIR)
     console = _console()
     folder = cache if cache and str(cache) not in ("", ".") else None

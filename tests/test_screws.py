@@ -69,6 +69,7 @@ def test_qam_train_screws_writes_weights_and_a_card(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     card = json.loads((tmp_path / "card.json").read_text())
     assert card["training"]["steps"] == 4 and card["data"]["train_scene_seeds"] == [TRAIN_SEEDS[0]]
+    assert card["data"]["hard_negatives"] == 4.0 and screw_dataset.scene_spec(4.0).distractors.specks == 40
     assert load(tmp_path / "screw_cnn.pt") is not None and "held-out accuracy" in proc.stderr
 
 

@@ -44,12 +44,12 @@ def depth_residual(fused: np.ndarray, K: np.ndarray, cfg: ReliefConfig) -> np.nd
     ``smooth_mm`` wide on the wall (first-order normalised convolution: a zero-order, plain
     hole-aware blur would be biased by the wall's slope where its neighbourhood is one-sided, at
     an edge or an excluded corner). Fitted in inverse depth, which is linear in the pixel
-    coordinates for a plane, seen at any angle: depth itself curves across an oblique view (by
-    2 (dz/du)^2 / z per pixel^2, ~1 mm over the window for seed 11's view turned towards the
-    inside corner, and more from one side at a border). Relative to each frame's own surface, so the frames' small pose
-    errors (a millimetre or two between views) do not show as steps where they overlap. NaN where
-    not judged: no depth, or less than ``min_support`` of the window has depth (a one-sided fit,
-    near the image's border or an excluded region)."""
+    coordinates for a plane seen at any angle: depth itself curves across an oblique view (by
+    2 (dz/du)^2 / z per pixel^2, ~1 mm over the window for seed 11's views turned towards the
+    inside corner, and more from one side at a border). Relative to each frame's own surface, so
+    the frames' small pose errors (a millimetre or two between views) do not show as steps where
+    they overlap. NaN where not judged: no depth, or less than ``min_support`` of the window has
+    depth (a one-sided fit, near the image's border or an excluded region)."""
     valid = fused > 0
     out = np.full(fused.shape, np.nan)
     if valid.sum() < 100:

@@ -25,7 +25,7 @@ class TrainConfig(BaseModel):
     seed: int = Field(0, description="model init, batch order, augmentation")
     data_seed: int = Field(1, description="poses, lights and lens draws of the dataset")
     views_per_scene: int = Field(100, ge=1)
-    hard_negatives: float = Field(4.0, ge=0, description="the training scenes' nail heads, specks and holes, "
+    hard_negatives: float = Field(4.0, ge=0, le=10, description="the training scenes' nail heads, specks and holes, "
                                   "times the default scene's")
     epochs: int = Field(14, ge=1)
     max_steps: int | None = Field(None, description="stop after this many steps (a smoke run)")
@@ -112,7 +112,8 @@ def train(config: TrainConfig, data: dict[str, np.ndarray], held_out: dict[str, 
             "input": "3x32x32 crop of 24 mm square around a Hough candidate, divided by its median colour (crops.py)",
             "data": {"generator": "components.sim.screw_dataset", "train_scene_seeds": data["seeds"].tolist(),
                      "held_out_scene_seeds": held_out["seeds"].tolist(), "views_per_scene": config.views_per_scene,
-                     "hard_negatives": config.hard_negatives, "data_seed": config.data_seed, "train_crops": int(len(y)), "train_screws": int(y.sum())},
+                     "hard_negatives": config.hard_negatives, "data_seed": config.data_seed,
+                     "train_crops": int(len(y)), "train_screws": int(y.sum())},
             "training": {**config.model_dump(mode="json", exclude={"out"}), "steps": step,
                          "loss_first": losses[0] if losses else None, "loss_last_epoch": float(np.mean(losses[-steps_per_epoch:])),
                          "torch": torch.__version__, "machine": platform.machine()},

@@ -9,8 +9,8 @@ ray cast hits them): a screw when its centre is within ``0.6 r`` of a visible sc
 the Hough candidates, every visible screw and distractor is also cropped directly (jittered), and
 plain board at random, so that the classes and the hard negatives (nail heads, specks, holes)
 are all well represented; ``hard_negatives`` multiplies the training scenes' nail heads, specks
-and holes (the held-out scene keeps the mission's counts). This module holds truth, so it lives with the simulator; the trainer
-(``components.screws.train``) only sees the crops and labels.
+and holes (the held-out scene keeps the default counts). This module holds truth, so it lives
+with the simulator; the trainer (``components.screws.train``) only sees the crops and labels.
 """
 from __future__ import annotations
 
