@@ -114,10 +114,10 @@ class SurfaceVotes:
             hit = flagged_in * 2 > pixels_in
             self.seen[k] += pixels_in > 0
             self.hits[k] += hit
-            judged_3d = np.isfinite(residual[idx])  # NaN: no measured depth there, or a one-sided fit
-            self.residual_sum[k] += np.bincount(cell[judged_3d], weights=residual[idx][judged_3d],
-                                                minlength=len(self.residual_sum[k]))
-            self.residual_count[k] += np.bincount(cell[judged_3d], minlength=len(self.residual_count[k])).astype(np.uint32)
+            r = residual[idx]
+            judged_3d = np.isfinite(r)  # NaN: no measured depth there, or a one-sided fit
+            self.residual_sum[k] += np.bincount(cell[judged_3d], weights=r[judged_3d], minlength=size)
+            self.residual_count[k] += np.bincount(cell[judged_3d], minlength=size).astype(np.uint32)
             judged_cells = cell[judging[idx]]
             if len(judged_cells) < 3:
                 judged_cells = cell

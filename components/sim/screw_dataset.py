@@ -165,10 +165,12 @@ def scene_crops(seed: int, views: int, rng: np.random.Generator, hough: HoughCon
 
 def _one_scene(args) -> dict[str, np.ndarray]:
     scene_seed, views, seed, hard_negatives = args
-    return scene_crops(scene_seed, views, np.random.default_rng([seed, scene_seed]), hard_negatives=hard_negatives).arrays()
+    rng = np.random.default_rng([seed, scene_seed])
+    return scene_crops(scene_seed, views, rng, hard_negatives=hard_negatives).arrays()
 
 
-def build(seeds, views_per_scene: int, seed: int, workers: int = 1, hard_negatives: float = 1.0) -> dict[str, np.ndarray]:
+def build(seeds, views_per_scene: int, seed: int, workers: int = 1,
+          hard_negatives: float = 1.0) -> dict[str, np.ndarray]:
     """Crops of all ``seeds``' scenes; ``seed`` drives the poses, lights and lens draws (one
     stream per scene, so ``workers`` processes give the same data as one)."""
     jobs = [(int(s), views_per_scene, seed, hard_negatives) for s in seeds]
