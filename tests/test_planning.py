@@ -246,6 +246,35 @@ def test_a_tile_behind_a_box_is_seen_by_views_aimed_at_its_quarters_from_beside_
     assert seen.mean() > 0.9, seen.mean()
 
 
+def test_a_tiles_parts_end_at_its_edges_and_pooled_views_take_several_parts_at_once():
+    """A blocked tile split 3 x 3: its parts' centres lie a sixth of the tile from its edges (a
+    quarter's lay a quarter in: 12 cm from a screw at a wall's free end); scored on the whole
+    tile's cells, one view takes several parts, so fewer views cover it than one per part."""
+    from components.scanning.gaps import plan_gap_views, tile_gaps
+    from components.scanning.viewpoints import footprint
+
+    patch = _wall_patch()
+    grid = OccupancyGrid(GridSpec.from_bounds((1.5, 0.0, 0.0), (4.0, 2.0, 2.2), 0.05))
+    state = grid.state()
+    w, h = footprint(0.38, 69.4, 42.5)
+    spot = np.array([2.85, 1.6, 1.0])
+    quarters, ninths = (tile_gaps(patch, spot, (w, h), 0.03, parts=k) for k in (2, 3))
+    assert len(quarters) == 4 and len(ninths) == 9
+    assert sum(len(g.points) for g in ninths) == pytest.approx(sum(len(g.points) for g in quarters), rel=0.15)
+    corner = spot - np.array([w / 2, 0.0, h / 2])
+    nearest = lambda gaps: min(np.linalg.norm(g.centroid - corner) for g in gaps)  # noqa: E731
+    assert nearest(ninths) < 0.72 * nearest(quarters)
+    kw = dict(max_views=9, distances_m=[0.38, 0.5], tilts_deg=[20, 35], azimuths=8, half_angle_deg=19,
+              range_m=(0.3, 0.7))
+    anywhere = lambda eye, R: np.zeros(7)  # noqa: E731
+    one_each = plan_gap_views(ninths, grid.spec, state, anywhere, **kw)
+    pooled = plan_gap_views(ninths, grid.spec, state, anywhere, pooled=True, **kw)
+    assert len(one_each) == 9
+    assert 1 <= len(pooled) < len(one_each)
+    assert np.any([v.sees for v in pooled], axis=0).mean() > 0.95  # together they still see the whole tile
+    assert plan_gap_views(ninths, grid.spec, state, lambda eye, R: None, pooled=True, **kw) == []
+
+
 def test_tour_is_optimal_on_small_sets_and_beats_greedy_on_large_ones():
     rng = np.random.default_rng(4)
     start = np.zeros(3)

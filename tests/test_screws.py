@@ -174,8 +174,9 @@ def test_sightings_of_one_screw_merge_and_a_mark_seen_mostly_as_not_a_screw_is_d
 
 def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the_corner():
     """Board readings go along the wall, but for a screw 14 mm from an inside corner one of them
-    would land on the corner (seed 3's screw_22 and _23 read recessed so): they go up and down
-    the wall instead; the same screw mid-wall, or with no other surface known, reads along it."""
+    would land on the corner (seed 3's screw_22 and _23 read recessed so), and so for one whose
+    reading comes within 3 cm of the other wall's patch: they go up and down the wall instead; the
+    same screw mid-wall, or with no other surface known, reads along it."""
     from components.screws.checker import ScrewChecker
     from schemas.planning import Patch
 
@@ -191,6 +192,9 @@ def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the
     by_the_corner, mid_wall = np.array([3.6, 1.58, 0.71]), np.array([3.6, 1.1, 0.71])
     assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_v)
     assert np.allclose(checker._beside_axis(mid_wall, wall_b), wall_b.axis_u)
+    # a reading 14 mm from the other wall's patch is too near: the patch can stand a fine voxel off
+    # the real wall (seed 7's screw_18 read one board point on wall_b so)
+    assert np.allclose(checker._beside_axis(np.array([3.6, 1.565, 0.71]), wall_b), wall_b.axis_v)
     checker.all_patches = checker.patches = [wall_b]
     assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_u)
     # the distance to a patch is to its rectangle, not its infinite plane

@@ -132,17 +132,18 @@ class PatchCoverage:
 
 
 def tile_gaps(patch: Patch, spot: np.ndarray, size_m: tuple[float, float], cell_m: float,
-              min_cells: int = 3) -> list[Gap]:
-    """A tile's footprint (``size_m`` wide and high about ``spot``, on the patch) as four gaps, its
-    quarters, clipped to the patch: for a tile no view can take square, each quarter is aimed at
+              min_cells: int = 3, parts: int = 2) -> list[Gap]:
+    """A tile's footprint (``size_m`` wide and high about ``spot``, on the patch) as ``parts`` x
+    ``parts`` gaps, clipped to the patch: for a tile no view can take square, each part is aimed at
     on its own, from wherever it is seen past what is in front of the tile."""
     c, n, u, v = (np.array(x, float) for x in (patch.centroid_m, patch.normal, patch.axis_u, patch.axis_v))
     a, b = float((spot - c) @ u), float((spot - c) @ v)
     (u0, u1), (v0, v1) = patch.extent_u_m, patch.extent_v_m
-    w, h = size_m[0] / 2, size_m[1] / 2
+    a_edges = a + size_m[0] * (np.arange(parts + 1) / parts - 0.5)
+    b_edges = b + size_m[1] * (np.arange(parts + 1) / parts - 0.5)
     out = []
-    for a_lo, a_hi in ((a - w, a), (a, a + w)):
-        for b_lo, b_hi in ((b - h, b), (b, b + h)):
+    for a_lo, a_hi in zip(a_edges[:-1], a_edges[1:]):
+        for b_lo, b_hi in zip(b_edges[:-1], b_edges[1:]):
             us = np.arange(max(a_lo, u0) + cell_m / 2, min(a_hi, u1), cell_m)
             vs = np.arange(max(b_lo, v0) + cell_m / 2, min(b_hi, v1), cell_m)
             if len(us) * len(vs) < min_cells:
@@ -172,8 +173,8 @@ def visible_from(eye: np.ndarray, points: np.ndarray, spec: GridSpec, state: np.
 class GapView:
     position: np.ndarray
     rotation: np.ndarray
-    gap: Gap
-    sees: np.ndarray  # (n,) bool over the gap's points
+    gap: Gap  # the gap it was aimed at
+    sees: np.ndarray  # (n,) bool over the cells it was scored on: its gap's, or every gap's when pooled
 
 
 def candidates(gap: Gap, distances_m: list[float], tilts_deg: list[float], azimuths: int):
@@ -205,32 +206,41 @@ def sees(eye: np.ndarray, target: np.ndarray, points: np.ndarray, spec: GridSpec
 
 def plan_gap_views(gaps: list[Gap], spec: GridSpec, state: np.ndarray, reachable, *, max_views: int,
                    distances_m: list[float], tilts_deg: list[float], azimuths: int, half_angle_deg: float,
-                   range_m: tuple[float, float], min_new: int = 3, max_ik_tries: int = 40) -> list[GapView]:
-    """Greedy cover of the gaps' cells; ``reachable(position, rotation) -> joints | None``."""
-    pending = [np.ones(len(g.points), bool) for g in gaps]
-    scored = []  # (gap index, eye, target, sees)
+                   range_m: tuple[float, float], min_new: int = 3, max_ik_tries: int = 40,
+                   pooled: bool = False) -> list[GapView]:
+    """Greedy cover of the gaps' cells; ``reachable(position, rotation) -> joints | None``.
+
+    ``pooled``: every candidate, whichever gap it is aimed at, is scored on the cells of all the
+    gaps together (the parts of one tile: a view aimed at one part often takes its neighbours
+    too, so fewer views cover the tile)."""
+    spans = np.cumsum([0] + [len(g.points) for g in gaps])
+    cells = np.vstack([g.points for g in gaps]) if gaps else np.zeros((0, 3))
+    scopes = [slice(0, len(cells)) if pooled else slice(spans[gi], spans[gi + 1]) for gi in range(len(gaps))]
+    pending = np.ones(len(cells), bool)
+    scored = []  # (gap index, eye, target, sees over all the cells)
     for gi, g in enumerate(gaps):
         for eye, target in candidates(g, distances_m, tilts_deg, azimuths):
-            s = sees(eye, target, g.points, spec, state, half_angle_deg, range_m)
+            s = np.zeros(len(cells), bool)
+            s[scopes[gi]] = sees(eye, target, cells[scopes[gi]], spec, state, half_angle_deg, range_m)
             if s.sum() >= min_new:
                 scored.append((gi, eye, target, s))
     chosen: list[GapView] = []
     rejected: set[int] = set()
     tries = 0  # IK attempts this round, over all gaps: a hard gap must not starve the others
     while len(chosen) < max_views and tries < max_ik_tries:
-        gains = np.array([(s & pending[gi]).sum() if k not in rejected else -1 for k, (gi, _, _, s) in enumerate(scored)])
+        gains = np.array([(s & pending).sum() if k not in rejected else -1 for k, (_, _, _, s) in enumerate(scored)])
         picked = False
         for k in np.lexsort((np.arange(len(gains)), -gains)):  # best first, ties by order
             if gains[k] < min_new or tries >= max_ik_tries:
                 break
             gi, eye, target, s = scored[k]
-            R = look_at(eye, target)
             tries += 1
             rejected.add(int(k))
+            R = look_at(eye, target)
             if reachable(eye, R) is None:
                 continue
-            chosen.append(GapView(eye, R, gaps[gi], s))
-            pending[gi] &= ~s
+            chosen.append(GapView(eye, R, gaps[gi], s[scopes[gi]]))
+            pending &= ~s
             picked = True
             break
         if not picked:

@@ -56,9 +56,15 @@ class Scanner(StagePlanner):
         gap_distances_m: list[float] = Field([0.5, 0.7, 0.9])
         gap_tilts_deg: list[float] = Field([0.0, 20.0, 35.0, 50.0, 65.0], description="off the patch's normal")
         gap_azimuths: int = Field(8, ge=1)
-        aim_tilts_deg: list[float] = Field([20.0, 35.0, 50.0], description="a tile no view takes: its quarters "
-                                           "looked at from these angles off the normal, on a ring ([]: skip the tile)")
-        aim_ik_tries: int = Field(16, ge=1, description="... reachability checks for one tile")
+        aim_parts: int = Field(3, ge=1, le=5, description="a tile no view takes: split into parts x parts, each "
+                               "aimed at (a part's centre stays near whatever sits at the tile's edge)")
+        aim_tilts_deg: list[float] = Field([20.0, 35.0, 50.0], description="... looked at from these angles off "
+                                           "the normal, on a ring ([]: skip the tile; the screw CNN learnt <= 40 "
+                                           "deg and still finds heads at 50, not at 65)")
+        aim_distances_m: list[float] = Field([0.5, 0.6], description="... from these distances (a box in front "
+                                             "of a tile leaves room only farther off)")
+        aim_max_views: int = Field(4, ge=1, description="... at most this many views for one tile")
+        aim_ik_tries: int = Field(32, ge=1, description="... reachability checks for one tile")
 
     inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud}
     outputs = {**StagePlanner.outputs, "plan": ViewPlan}
@@ -175,23 +181,27 @@ class Scanner(StagePlanner):
         self._publish_plan()
 
     def _aim_at_tile(self, view: ViewChoice) -> int:
-        """A tile no square, backed-off, tilted or turned view can take: its quarters aimed at from
-        wherever the map shows them past what is in front, at the scan's standoff (the gap rounds'
-        search; on seed 7 a box in front of wall_a's lowest tiles hid two screws, never detected:
-        the dense cloud had them from afar, so no gap round went back). The number queued."""
+        """A tile no square, backed-off, tilted or turned view can take: its parts aimed at from
+        wherever the map shows them past what is in front (the gap rounds' search, each view scored
+        on the whole tile's cells; on seed 7 a box in front of wall_a's lowest tiles hid two screws,
+        never detected: the dense cloud had them from afar, so no gap round went back; on seed 11 a
+        screw 1 cm from the wall's free end, behind the box, is in sight of a view the arm can take
+        only 0.6-0.75 m off, beside the box: no view at the standoff had IK, and a quarter's centre
+        12 cm from the screw left it at the image's edge). The number queued."""
         c = self.config
         patch = next((p for p in (self.patches.patches if self.patches else []) if p.id == view.extra["patch"]), None)
         if self.replica is None or patch is None or view.extra.get("gap") or not c.aim_tilts_deg:
             return 0
         spot = view.position + c.standoff_m * view.rotation[:, 2]
-        gaps = tile_gaps(patch, spot, footprint(c.standoff_m, *D415_FOV), c.gap_cell_m, c.gap_min_cells)
+        gaps = tile_gaps(patch, spot, footprint(c.standoff_m, *D415_FOV), c.gap_cell_m, c.gap_min_cells, c.aim_parts)
         seed = np.array(self.last_joints) if self.last_joints else None
         found = plan_gap_views(
             gaps, self.replica.spec, self.replica.grid.state(),
             lambda pos, R: self.reach.solve(c.frame, pos, R, seed=seed, free_roll=True),
-            max_views=len(gaps), distances_m=[c.standoff_m], tilts_deg=c.aim_tilts_deg,
-            azimuths=c.gap_azimuths, half_angle_deg=0.9 * D415_FOV[1] / 2, range_m=(0.3, 1.1),
-            max_ik_tries=c.aim_ik_tries)
+            max_views=c.aim_max_views, distances_m=c.aim_distances_m, tilts_deg=c.aim_tilts_deg,
+            azimuths=c.gap_azimuths, half_angle_deg=0.9 * D415_FOV[1] / 2,
+            range_m=(0.3, max(c.aim_distances_m) + 0.1),  # a cell seen from farther is no use to the detectors
+            max_ik_tries=c.aim_ik_tries, pooled=True)
         if found:
             self._queue(found, f"aimed at {view.label}", first=True)
         return len(found)
@@ -228,7 +238,7 @@ class Scanner(StagePlanner):
                                   {**view.extra, "backoff": c.backoff_tries}, joints=q)
         aimed = self._aim_at_tile(view)
         self._mark(view, "skipped", "no collision-free IK solution: square, backed off, tilted or turned"
-                   + (f"; its quarters aimed at by {aimed} views" if aimed else ""))
+                   + (f"; its parts aimed at by {aimed} views" if aimed else ""))
         return None
 
     def _mark(self, view: ViewChoice, status: str, detail: str) -> None:
@@ -271,3 +281,4 @@ class CloseScanner(Scanner):
         overlap: float = Field(0.35, ge=0, lt=0.9)
         gap_rounds: int = Field(0, ge=0)
         margin_m: float = Field(0.0, ge=0, lt=0.3)
+        aim_distances_m: list[float] = Field([0.38, 0.5, 0.6])

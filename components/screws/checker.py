@@ -47,8 +47,10 @@ class ScrewChecker(StagePlanner):
                         "are for a screw a few cm from an inside corner, where the kit would touch the "
                         "other wall (the map's 5 cm voxels and the arm's clearance put it ~8 cm nearer)")
         beside_m: float = Field(0.015, gt=0.006, description="the board readings, this far to each side")
-        corner_clearance_m: float = Field(0.01, ge=0, description="a board reading nearer another surface than "
-                                          "this (an inside corner) is taken up and down the wall instead")
+        corner_clearance_m: float = Field(0.03, ge=0, description="a board reading nearer another surface than "
+                                          "this (an inside corner) is taken up and down the wall instead; the "
+                                          "segmenter's planes come from the fine map's 2 cm voxels and can stand "
+                                          "that far off the real wall (seed 7's wall_b: 15 mm)")
         loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
         recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
         max_views: int = Field(400, ge=1)
@@ -142,7 +144,8 @@ class ScrewChecker(StagePlanner):
     def _beside_axis(self, head: np.ndarray, wall: Patch) -> np.ndarray:
         """Along the wall (its u) unless a board reading there comes within ``corner_clearance_m`` of
         another surface: seed 3's screw_22 and _23, 14 mm from the inside corner, read recessed with
-        one reading on the corner. Then whichever of u and v (up the wall) keeps its readings farther
+        one reading on the corner; seed 7's screw_18, 14 mm from it too, read -1.06 mm (truth +0.3)
+        with one reading on the other wall, which its patch put 15 mm farther than it is. Then whichever of u and v (up the wall) keeps its readings farther
         from the other surfaces (coplanar pieces of the same wall do not count)."""
         c = self.config
         n = np.array(wall.normal)
