@@ -8,6 +8,7 @@ policy, and stops them in order. The supervisor decides *when*; this decides *ho
 from __future__ import annotations
 
 import collections
+import os
 import signal
 import subprocess
 import threading
@@ -34,9 +35,18 @@ BUSY_SHARE = 0.1  # of a core: a node waiting forever uses none; one computing o
 # (15 nodes and a test run on 2 cores) may get little more than this, and a quarter killed such a one
 
 
+def busy_share() -> float:
+    """``BUSY_SHARE``, less on a machine with more runnable processes than cores (its load average):
+    three missions started at once on 2 cores gave the sim and the mapper 0.04 of a core each while
+    they set up, and the start was aborted as stuck. Never below a tenth of it: a process waiting
+    forever wakes for a few timers (~0.001 of a core)."""
+    cores, load = os.cpu_count() or 1, os.getloadavg()[0]
+    return BUSY_SHARE * max(0.1, min(1.0, cores / load)) if load > 0 else BUSY_SHARE
+
+
 def _computed(before: float | None, now: float | None, window_s: float) -> bool:
-    """The process used at least ``BUSY_SHARE`` of a core over the window: busy, not hung."""
-    return before is not None and now is not None and now - before >= BUSY_SHARE * window_s
+    """The process used at least ``busy_share()`` of a core over the window: busy, not hung."""
+    return before is not None and now is not None and now - before >= busy_share() * window_s
 
 
 def _cpu_seconds(c: Child) -> float | None:
@@ -257,7 +267,7 @@ class Children:
             self._on_failure(c, code)
 
     def _any_busy(self, pending: list[str], sampled: dict[str, float | None], window_s: float) -> bool:
-        """The pending nodes together used ``BUSY_SHARE`` of a core over the window: the start is slow,
+        """The pending nodes together used ``busy_share()`` of a core over the window: the start is slow,
         not stuck (a stuck one is named once the busy ones are done). Together, because fifteen
         nodes importing at once on two cores get an eighth of a core each."""
         used = 0.0
@@ -270,7 +280,7 @@ class Children:
     def _busy(self, c: Child, cpu: float | None, timeout: float) -> bool:
         """A node's heartbeat thread cannot beat while a long native call holds Python's lock (a
         normal estimate on millions of points, say); such a node is using the CPU, a hung one
-        (deadlocked, waiting forever) is not. Busy: it used at least ``BUSY_SHARE`` of a core over the
+        (deadlocked, waiting forever) is not. Busy: it used at least ``busy_share()`` of a core over the
         last half of the timeout."""
         if not _computed(c.cpu_s, cpu, timeout / 2):
             return False

@@ -262,20 +262,41 @@ def test_many_nodes_starting_together_on_few_cores_count_as_computing(monkeypatc
     names = [f"n{i}" for i in range(15)]
     kids.children = {n: SimpleNamespace(name=n) for n in names}
     sampled = {n: 10.0 for n in names}
+    monkeypatch.setattr(ch.os, "getloadavg", lambda: (2.0, 2.0, 2.0))  # the bar on a machine with no other load
+    monkeypatch.setattr(ch.os, "cpu_count", lambda: 2)
     monkeypatch.setattr(ch, "_cpu_seconds", lambda c: 10.0 + 2 / 15 * 30.0)  # 2 cores shared over 30 s
     assert kids._any_busy(names, sampled, 30.0)
     monkeypatch.setattr(ch, "_cpu_seconds", lambda c: 10.01)
     assert not kids._any_busy(names, sampled, 30.0)
 
 
-def test_a_node_starved_of_cpu_on_a_saturated_machine_is_computing_and_a_waiting_one_is_not():
+def test_a_node_starved_of_cpu_on_a_saturated_machine_is_computing_and_a_waiting_one_is_not(monkeypatch):
     """The registrar, in a long native call on 2 cores shared with 15 nodes and a test run, got a
     sixth of a core and was killed as hung (the bar was a quarter); one waiting forever uses none."""
     from runtime import children as ch
 
+    monkeypatch.setattr(ch.os, "getloadavg", lambda: (1.5, 1.5, 1.5))
+    monkeypatch.setattr(ch.os, "cpu_count", lambda: 2)
     assert ch._computed(100.0, 100.0 + 15.0 / 6, 15.0)  # a sixth of a core over 15 s
     assert not ch._computed(100.0, 100.02, 15.0)  # waiting: a few timer wake-ups
     assert not ch._computed(None, 100.0, 15.0)  # not sampled
+    assert not ch._computed(100.0, 100.0 + 0.04 * 15.0, 15.0)  # 0.04 of a core, on a machine with room
+
+
+def test_on_an_oversubscribed_machine_a_smaller_share_is_computing_but_waiting_is_not(monkeypatch):
+    """Three missions started at once on 2 cores (load ~20): the sim and the mapper setting up got
+    0.04 of a core each and the start was aborted as stuck. The bar follows the load, down to a
+    tenth of ``BUSY_SHARE``; a process waiting forever stays below it."""
+    from runtime import children as ch
+
+    monkeypatch.setattr(ch.os, "cpu_count", lambda: 2)
+    monkeypatch.setattr(ch.os, "getloadavg", lambda: (20.0, 12.0, 6.0))
+    assert ch.busy_share() == pytest.approx(ch.BUSY_SHARE / 10)
+    assert ch._computed(100.0, 100.0 + 0.04 * 30.0, 30.0)
+    assert not ch._computed(100.0, 100.02, 30.0)
+    monkeypatch.setattr(ch.os, "getloadavg", lambda: (200.0, 12.0, 6.0))
+    assert ch.busy_share() == pytest.approx(ch.BUSY_SHARE / 10)  # never below a tenth
+    assert not ch._computed(100.0, 100.02, 30.0)
 
 
 def test_a_node_that_just_died_with_restarts_left_is_coming_back_until_the_supervisor_decides():
