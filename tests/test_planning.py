@@ -275,6 +275,28 @@ def test_a_tiles_parts_end_at_its_edges_and_pooled_views_take_several_parts_at_o
     assert plan_gap_views(ninths, grid.spec, state, lambda eye, R: None, pooled=True, **kw) == []
 
 
+def test_the_close_scan_backs_a_blocked_view_off_no_farther_than_its_detector_sees():
+    """The anomaly detector cuts at 50 cm: the close scan (0.38 m) backs a blocked view off once
+    (0.48 m), not twice (0.58 m, where seed 3 lost a crack in the inside corner), then tilts and
+    turns it at the standoff; stage 2's scan (for screws, 0.5 m) still backs off twice."""
+    from components.planning.stage import ViewChoice
+    from components.scanning.node import CloseScanner, Scanner
+
+    def distances(cls):
+        planner = cls.__new__(cls)
+        planner.config = cls.Config()
+        d = planner.config.standoff_m
+        spot = np.array([2.85, 1.6, 1.0])
+        R = np.column_stack([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # looking along +y at the wall
+        view = ViewChoice(spot - d * R[:, 2], R, ["d415"], "d415_optical", "t", {"patch": 0})
+        return [(float(np.linalg.norm(p - spot)), note) for p, _, note in planner._alternatives(view)]
+
+    close = distances(CloseScanner)
+    assert max(d for d, _ in close) <= 0.5 + 1e-9
+    assert [n for _, n in close][:2] == ["", "backed off 0.10 m"] and any("tilted" in n for _, n in close)
+    assert any(abs(d - 0.7) < 1e-9 for d, _ in distances(Scanner))
+
+
 def test_tour_is_optimal_on_small_sets_and_beats_greedy_on_large_ones():
     rng = np.random.default_rng(4)
     start = np.zeros(3)

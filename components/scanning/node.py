@@ -45,6 +45,8 @@ class Scanner(StagePlanner):
         sensors: list[str] = Field(["d415", "lrf"])
         backoff_m: float = Field(0.1, gt=0)
         backoff_tries: int = Field(2, ge=0)
+        max_distance_m: float | None = Field(None, gt=0, description="a view is not backed off farther from the "
+                                             "surface than this (None: as far as backoff_tries takes it)")
         tilts_deg: list[float] = Field([25.0, 45.0, -25.0], description="when no square view is free: look at "
                                        "the same spot from above (+) or below (-) by these angles")
         yaws_deg: list[float] = Field([30.0, -30.0], description="... or from the side")
@@ -212,6 +214,8 @@ class Scanner(StagePlanner):
         c = self.config
         normal = -view.rotation[:, 2]
         for k in range(c.backoff_tries + 1):
+            if k and c.max_distance_m is not None and c.standoff_m + k * c.backoff_m > c.max_distance_m + 1e-9:
+                break
             yield view.position + k * c.backoff_m * normal, view.rotation, f"backed off {k * c.backoff_m:.2f} m" if k else ""
         spot = view.position - c.standoff_m * normal
         x_axis = view.rotation[:, 0]
@@ -272,7 +276,9 @@ class CloseScanner(Scanner):
     anomalies show best at a smaller distance than the screws; its 50 cm depth cut): more overlap,
     so that an anomaly cut by one view's edge is whole in the next, no gap rounds (their views
     are far for this standoff) and no margin past the patch's ends (its views already overlap; the
-    margin moved the close tiles and cut two discolorations by 15 % on seed 7)."""
+    margin moved the close tiles and cut two discolorations by 15 % on seed 7), and no view backed off
+    past the detector's 50 cm depth cut (seed 3's tiles in the inside corner, backed off to 0.58 m,
+    gave it nothing of a crack there: tilted and turned views at the standoff are tried instead)."""
 
     stage = "close_scan"
 
@@ -281,4 +287,5 @@ class CloseScanner(Scanner):
         overlap: float = Field(0.35, ge=0, lt=0.9)
         gap_rounds: int = Field(0, ge=0)
         margin_m: float = Field(0.0, ge=0, lt=0.3)
+        max_distance_m: float | None = Field(0.5, gt=0)
         aim_distances_m: list[float] = Field([0.38, 0.5, 0.6])
