@@ -195,6 +195,26 @@ def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the
     # a reading 14 mm from the other wall's patch is too near: the patch can stand a fine voxel off
     # the real wall (seed 7's screw_18 read one board point on wall_b so)
     assert np.allclose(checker._beside_axis(np.array([3.6, 1.565, 0.71]), wall_b), wall_b.axis_v)
+    # a face turned away from the wall's side (the back of wall_a, askew) does not count, however near
+    back = Patch(id=2, normal=(0.24, 0.97, 0.0), d=0.0, centroid_m=(3.6, 1.58, 0.71), axis_u=(0.97, -0.24, 0.0),
+                 axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.3, 0.3), extent_v_m=(-0.5, 0.5), area_m2=0.3, points=0,
+                 vertical=True)
+    checker.all_patches = [wall_a, wall_b, back]
+    assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_v)
+    checker.all_patches = [wall_a, wall_b]
+    # read up and down, its views still turn along the wall when the square one is blocked (seed 7's
+    # loose screw_20 by the corner: with the turn taken about the reading axis it was never checked)
+    from components.planning.stage import oblique_eye
+    from schemas.inspection import ScrewDetection
+
+    checker.checked = [ScrewDetection(id="s", position_m=tuple(by_the_corner), position_std_mm=0, probability=1,
+                                      sightings=1, accepted=True)]
+    checker.record = []
+    head, left, right = checker._views(0, wall_b)
+    assert np.allclose(left.extra["target"] - by_the_corner, -0.015 * np.array(wall_b.axis_v))
+    assert all(np.allclose(v.extra["u"], wall_b.axis_u) for v in (head, left, right))
+    turned = oblique_eye(head.extra["target"], head.extra["normal"], head.extra["u"], 0.3, 40, 0) - by_the_corner
+    assert abs(turned @ np.array(wall_b.axis_u)) == pytest.approx(0.3 * np.sin(np.radians(40))) and abs(turned[2]) < 1e-9
     checker.all_patches = checker.patches = [wall_b]
     assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_u)
     # the distance to a patch is to its rectangle, not its infinite plane

@@ -127,14 +127,18 @@ class ScrewChecker(StagePlanner):
         """The beam square onto screw ``i``'s head and ``OFFSETS`` beside it."""
         c = self.config
         head = np.array(self.checked[i].position_m)
-        n, u = np.array(wall.normal), self._beside_axis(head, wall)
+        n, beside = np.array(wall.normal), self._beside_axis(head, wall)
         views = []
         for side in SIDES:
-            target = head + OFFSETS[side] * c.beside_m * u
+            target = head + OFFSETS[side] * c.beside_m * beside
             eye = target + c.standoff_m * n
+            # "u": the wall's own horizontal axis, which the oblique alternatives turn towards (yaw along
+            # the wall, pitch up it) whichever way the board readings go (seed 7's loose screw_20, by the
+            # inside corner, read up and down: with "u" vertical its side views were never tried)
             view = ViewChoice(eye, look_at(eye, target), ["lrf"], c.frame, f"{self.checked[i].id} {side}",
                               {"screw": i, "side": side, "index": len(self.record), "option": 0,
-                               "target": target, "normal": n, "u": u}, free_roll=True)
+                               "target": target, "normal": n, "u": np.array(wall.axis_u), "beside": beside},
+                              free_roll=True)
             views.append(view)
             self.record.append(View(id=f"screws_{len(self.record):03d}", frame=c.frame,
                                     position_m=tuple(eye.tolist()), orientation_xyzw=quat_xyzw(view.rotation),
@@ -146,10 +150,15 @@ class ScrewChecker(StagePlanner):
         another surface: seed 3's screw_22 and _23, 14 mm from the inside corner, read recessed with
         one reading on the corner; seed 7's screw_18, 14 mm from it too, read -1.06 mm (truth +0.3)
         with one reading on the other wall, which its patch put 15 mm farther than it is. Then whichever of u and v (up the wall) keeps its readings farther
-        from the other surfaces (coplanar pieces of the same wall do not count)."""
+        from the other surfaces (coplanar pieces of the same wall, and faces turned away from its
+        side, do not count)."""
         c = self.config
         n = np.array(wall.normal)
-        others = [p for p in self.sight_surfaces() if p.id != wall.id and abs(float(np.dot(p.normal, n))) < 0.94]
+        # other surfaces the beam could meet from the wall's side: not coplanar pieces of it, nor
+        # faces turned away from that side (seed 7's patch of wall_b's back, 14 deg askew, passed
+        # within 1 mm of the up-and-down readings and kept them across the corner)
+        others = [p for p in self.sight_surfaces()
+                  if p.id != wall.id and -0.1 < float(np.dot(p.normal, n)) < 0.94]
         axes = [np.array(wall.axis_u), np.array(wall.axis_v)]
         if not others:
             return axes[0]
@@ -191,7 +200,7 @@ class ScrewChecker(StagePlanner):
         if view.extra["side"] == "head" or view.extra["option"] or at is None:
             return view
         pose, joints = at
-        position = pose[:3, 3] + OFFSETS[view.extra["side"]] * self.config.beside_m * view.extra["u"]
+        position = pose[:3, 3] + OFFSETS[view.extra["side"]] * self.config.beside_m * view.extra["beside"]
         q = self.joints_near(self.config.frame, pose[:3, :3], position, joints)
         return replace(view, joints=q) if q is not None else view
 
