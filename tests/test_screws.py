@@ -214,7 +214,8 @@ def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the
     assert np.allclose(left.extra["target"] - by_the_corner, -0.015 * np.array(wall_b.axis_v))
     assert all(np.allclose(v.extra["u"], wall_b.axis_u) for v in (head, left, right))
     turned = oblique_eye(head.extra["target"], head.extra["normal"], head.extra["u"], 0.3, 40, 0) - by_the_corner
-    assert abs(turned @ np.array(wall_b.axis_u)) == pytest.approx(0.3 * np.sin(np.radians(40))) and abs(turned[2]) < 1e-9
+    assert abs(turned @ np.array(wall_b.axis_u)) == pytest.approx(0.3 * np.sin(np.radians(40)))
+    assert abs(turned[2]) < 1e-9  # along the wall, not up it
     checker.all_patches = checker.patches = [wall_b]
     assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_u)
     # the distance to a patch is to its rectangle, not its infinite plane

@@ -149,9 +149,9 @@ class ScrewChecker(StagePlanner):
         """Along the wall (its u) unless a board reading there comes within ``corner_clearance_m`` of
         another surface: seed 3's screw_22 and _23, 14 mm from the inside corner, read recessed with
         one reading on the corner; seed 7's screw_18, 14 mm from it too, read -1.06 mm (truth +0.3)
-        with one reading on the other wall, which its patch put 15 mm farther than it is. Then whichever of u and v (up the wall) keeps its readings farther
-        from the other surfaces (coplanar pieces of the same wall, and faces turned away from its
-        side, do not count)."""
+        with one reading on the other wall, which its patch put 15 mm farther than it is. Then
+        whichever of u and v (up the wall) keeps its readings farther from the other surfaces
+        (coplanar pieces of the same wall, and faces turned away from its side, do not count)."""
         c = self.config
         n = np.array(wall.normal)
         # other surfaces the beam could meet from the wall's side: not coplanar pieces of it, nor
