@@ -270,7 +270,7 @@ def test_a_tiles_parts_end_at_its_edges_and_pooled_views_take_several_parts_at_o
     one_each = plan_gap_views(ninths, grid.spec, state, anywhere, **kw)
     pooled = plan_gap_views(ninths, grid.spec, state, anywhere, pooled=True, **kw)
     assert len(one_each) == 9
-    assert 1 <= len(pooled) < len(one_each)
+    assert len(pooled) <= 3  # a third of the views or fewer (3 here: each takes about three parts)
     assert np.any([v.sees for v in pooled], axis=0).mean() > 0.95  # together they still see the whole tile
     assert plan_gap_views(ninths, grid.spec, state, lambda eye, R: None, pooled=True, **kw) == []
 
