@@ -137,7 +137,7 @@ def test_a_wall_without_screws_yields_none_though_its_nails_specks_and_holes_rem
 
 
 def test_the_laser_tells_loose_recessed_and_ok_on_a_sloping_wall():
-    from components.screws.laser import beam_point, protrusion_mm, state
+    from components.screws.laser import beam_point, protrusion_mm, standing_out, state
     from schemas.robot import LaserRanges
 
     n = np.array([0.0, -1.0, 0.0])
@@ -149,6 +149,18 @@ def test_the_laser_tells_loose_recessed_and_ok_on_a_sloping_wall():
         p = protrusion_mm(head, beside, n)
         assert p == pytest.approx(true_mm, abs=1e-6)
         assert state(p, 1.5, -0.6) == expected
+    # several readings around a head: the one standing out from the board is the head's. A loose
+    # head the centre's beam missed (it read the board) is still loose; a recessed one read in its
+    # dimple's flank still recessed; an ok one stays ok whichever reading stands out by noise
+    beside = [board(-0.015), board(0.015)]
+    on = lambda mm, x=0.0: board(x) + mm * 1e-3 * n  # noqa: E731
+    k, p = standing_out([on(0.0), on(3.2, 0.0025), on(0.0, -0.0025)], beside, n)
+    assert (k, state(p, 1.5, -0.6)) == (1, "loose") and p == pytest.approx(3.2, abs=0.21)  # the slope over 2.5 mm
+    k, p = standing_out([on(-0.3), on(-1.4, 0.0025), on(-0.5, -0.0025)], beside, n)
+    assert (k, state(p, 1.5, -0.6)) == (1, "recessed")
+    k, p = standing_out([on(0.3), on(0.45, 0.0025), on(-0.1, -0.0025), on(0.0, 0.001)], beside, n)
+    assert (k, state(p, 1.5, -0.6)) == (1, "ok")
+    assert standing_out([on(0.3)], beside, n)[1] == pytest.approx(0.3)  # one reading: the paper's
     ranges = LaserRanges(names=["lrf_0", "lrf_1"], distances_m=[0.25, 0.0], origins_m=[(1, 1, 1), (0, 0, 0)],
                          directions=[(0, 1, 0), (0, 1, 0)])
     assert np.allclose(beam_point(ranges, "lrf_0"), [1, 1.25, 1]) and beam_point(ranges, "lrf_1") is None
@@ -210,9 +222,14 @@ def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the
     checker.checked = [ScrewDetection(id="s", position_m=tuple(by_the_corner), position_std_mm=0, probability=1,
                                       sightings=1, accepted=True)]
     checker.record = []
-    head, left, right = checker._views(0, wall_b)
+    head, *around, left, right = checker._views(0, wall_b)
     assert np.allclose(left.extra["target"] - by_the_corner, -0.015 * np.array(wall_b.axis_v))
-    assert all(np.allclose(v.extra["u"], wall_b.axis_u) for v in (head, left, right))
+    assert all(np.allclose(v.extra["u"], wall_b.axis_u) for v in (head, *around, left, right))
+    # the head is read around its centre too, along the reading axis and across it, on the wall
+    spots = np.array([v.extra["target"] - by_the_corner for v in around])
+    assert np.allclose(np.abs(spots @ np.array(wall_b.axis_v)), [0.0025, 0.0025, 0, 0])
+    assert np.allclose(np.abs(spots @ np.array(wall_b.axis_u)), [0, 0, 0.0025, 0.0025])
+    assert np.allclose(spots @ np.array(wall_b.normal), 0)
     turned = oblique_eye(head.extra["target"], head.extra["normal"], head.extra["u"], 0.3, 40, 0) - by_the_corner
     assert abs(turned @ np.array(wall_b.axis_u)) == pytest.approx(0.3 * np.sin(np.radians(40)))
     assert abs(turned[2]) < 1e-9  # along the wall, not up it

@@ -44,15 +44,15 @@ def test_the_laser_flags_the_loose_and_recessed_screws_exactly(screws_run):
         assert f["state"] == t["state"], (t, f)
         assert abs(f["protrusion_mm"] - t["protrusion_mm"]) < 0.7, (t, f)
     plan = messages(screws_run, "screw_check/plan")[-1]
-    assert len(plan["views"]) == 3 * len(found) and all(v["status"] == "reached" for v in plan["views"])
+    assert len(plan["views"]) == 7 * len(found) and all(v["status"] == "reached" for v in plan["views"])
     summary = {s["stage"]: s for s in messages(screws_run, "sequencer/summary")}
     assert summary["scan"]["state"] == summary["screws"]["state"] == "done"
 
 
-def test_a_screws_three_readings_are_taken_from_one_posture(screws_run):
-    """The board readings beside a head are taken with the arm's joints solved from the head's
-    posture: the calibration errors of the three readings are the same, and cancel in the
-    protrusion (from other postures they differed by up to 0.8 mm on the whole mission)."""
+def test_a_screws_readings_are_taken_from_one_posture(screws_run):
+    """The readings around a head and beside it are taken with the arm's joints solved from the
+    head's posture: the calibration errors of a screw's seven readings are the same, and cancel in
+    the protrusion (from other postures they differed by up to 0.8 mm on the whole mission)."""
     from scipy.spatial.transform import Rotation
 
     truth = {m["capture_id"]: m for m in messages(screws_run, "sim/_truth/captures") if m["sensor"] == "lrf"}
@@ -66,10 +66,11 @@ def test_a_screws_three_readings_are_taken_from_one_posture(screws_run):
             real = np.array(t["position_m"]) + d * Rotation.from_quat(t["orientation_xyzw"]).as_matrix()[:, 2]
             error.append(1e3 * np.array(r["directions"][0]) @ (believed - real))
     views = messages(screws_run, "screw_check/plan")[-1]["views"]
-    assert len(error) == len(views) and [v["detail"].split()[-1] for v in views[:3]] == ["head", "left", "right"]
-    triplets = np.array(error).reshape(-1, 3)  # every view reached, in plan order (asserted above)
-    assert np.abs(triplets.std(axis=0)).max() > 0.05  # the errors differ from screw to screw ...
-    assert np.abs(triplets[:, 0] - triplets[:, 1:].mean(axis=1)).max() < 0.1  # ... not within one
+    spots = ["head", "head+a", "head-a", "head+c", "head-c", "left", "right"]
+    assert len(error) == len(views) and [v["detail"].split()[-1] for v in views[:7]] == spots
+    each = np.array(error).reshape(-1, 7)  # every view reached, in plan order (asserted above)
+    assert np.abs(each.std(axis=0)).max() > 0.05  # the errors differ from screw to screw ...
+    assert np.abs(each - each[:, :1]).max() < 0.1  # ... not within one
 
 
 def test_replay_verify_reproduces_the_detector_and_the_check(screws_run, tmp_path):

@@ -3,7 +3,9 @@
 After the scan (the sequencer starts it), for each accepted screw in a short order (``tour``) the
 arm puts ``lrf_0``'s beam square onto the head from ``standoff_m``, then ``beside_m`` to either
 side of it along the wall, or up and down it where a side reading would come near another surface
-(``laser``: the protrusion and the state); where the square view cannot be
+(``laser``: the protrusion and the state); the head is read at its centre and, from the same
+posture, ``head_spread_mm`` to each side of it in both directions along the wall, and the reading
+standing out is the head's (one beam can miss it); where the square view cannot be
 taken (an inside corner, the floor below), the beam comes from the side or from above. The wall's normal and its
 along-axis come from the chosen patch nearest the screw (the segmenter's), or from the drawn
 surface (``site.nominal_surfaces``) in a mission without segmentation. A screw whose readings are missing (no
@@ -20,15 +22,15 @@ from pydantic import Field
 from components.arm.kinematics import quat_xyzw
 from components.planning.stage import StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
-from components.screws.laser import beam_point, protrusion_mm, state
+from components.screws.laser import beam_point, standing_out, state
 from schemas.capture import Capture
 from schemas.header import Header
 from schemas.inspection import ScrewDetection, ScrewDetections
 from schemas.planning import Patch, SurfacePatches, View, ViewPlan
 from schemas.robot import MoveResult
 
-SIDES = ("head", "left", "right")
-OFFSETS = {"head": 0.0, "left": -1.0, "right": 1.0}  # x beside_m along the wall
+BOARD = ("left", "right")  # the board readings, beside_m along the beside axis either way
+AROUND = ("head+a", "head-a", "head+c", "head-c")  # head_spread_mm along (a) and across (c) that axis
 
 
 class ScrewChecker(StagePlanner):
@@ -47,13 +49,16 @@ class ScrewChecker(StagePlanner):
                         "are for a screw a few cm from an inside corner, where the kit would touch the "
                         "other wall (the map's 5 cm voxels and the arm's clearance put it ~8 cm nearer)")
         beside_m: float = Field(0.015, gt=0.006, description="the board readings, this far to each side")
+        head_spread_mm: float = Field(2.5, ge=0, lt=5, description="the head read also this far from its "
+                                      "detected centre, along the wall both ways (0: the centre alone, "
+                                      "the paper's one reading); the reading standing out is the head's")
         corner_clearance_m: float = Field(0.03, ge=0, description="a board reading nearer another surface than "
                                           "this (an inside corner) is taken up and down the wall instead; the "
                                           "segmenter's planes come from the fine map's 2 cm voxels and can stand "
                                           "that far off the real wall (seed 7's wall_b: 15 mm)")
         loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
         recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
-        max_views: int = Field(400, ge=1)
+        max_views: int = Field(600, ge=1)
 
     inputs = {**StagePlanner.inputs, "captures": Capture, "detections": ScrewDetections, "patches": SurfacePatches}
     optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats"}
@@ -123,21 +128,31 @@ class ScrewChecker(StagePlanner):
         self.log(f"{len(new)} screws to check ({len(self.checked)} in all), {len(self.plan)} laser views to go")
         self._publish_plan()
 
+    def spots(self, n: np.ndarray, beside: np.ndarray) -> dict[str, np.ndarray]:
+        """Where the beam goes, relative to the head: its centre, around it, then the board."""
+        c = self.config
+        across = np.cross(n, beside)
+        spread = 1e-3 * c.head_spread_mm
+        around = dict(zip(AROUND, (spread * beside, -spread * beside, spread * across, -spread * across)))
+        return {"head": np.zeros(3), **(around if spread > 0 else {}),
+                "left": -c.beside_m * beside, "right": c.beside_m * beside}
+
     def _views(self, i: int, wall: Patch) -> list[ViewChoice]:
-        """The beam square onto screw ``i``'s head and ``OFFSETS`` beside it."""
+        """The beam square onto screw ``i``'s head, around it, and beside it (``spots``)."""
         c = self.config
         head = np.array(self.checked[i].position_m)
         n, beside = np.array(wall.normal), self._beside_axis(head, wall)
         views = []
-        for side in SIDES:
-            target = head + OFFSETS[side] * c.beside_m * beside
+        for side, offset in self.spots(n, beside).items():
+            target = head + offset
             eye = target + c.standoff_m * n
             # "u": the wall's own horizontal axis, which the oblique alternatives turn towards (yaw along
             # the wall, pitch up it) whichever way the board readings go (seed 7's loose screw_20, by the
             # inside corner, read up and down: with "u" vertical its side views were never tried)
             view = ViewChoice(eye, look_at(eye, target), ["lrf"], c.frame, f"{self.checked[i].id} {side}",
                               {"screw": i, "side": side, "index": len(self.record), "option": 0,
-                               "target": target, "normal": n, "u": np.array(wall.axis_u), "beside": beside},
+                               "target": target, "normal": n, "u": np.array(wall.axis_u), "beside": beside,
+                               "offset": offset},
                               free_roll=True)
             views.append(view)
             self.record.append(View(id=f"screws_{len(self.record):03d}", frame=c.frame,
@@ -173,8 +188,13 @@ class ScrewChecker(StagePlanner):
         return axes[1] if clearance(axes[1]) > along else axes[0]
 
     def next_view(self) -> ViewChoice | None:
-        if self.plan:
-            return self._beside_the_head(self.plan.pop(0))
+        while self.plan:
+            view = self.plan.pop(0)
+            if view.extra["side"] in AROUND and (view.extra["screw"], "head") not in self.readings:
+                r = self.record[view.extra["index"]]  # around a head whose centre was never read
+                r.status, r.detail = "skipped", f"{view.label}: the head's centre was not read"
+                continue
+            return self._beside_the_head(view)
         self.stop_reason = f"{sum(s.state != 'unknown' for s in self.checked)} of {len(self.checked)} screws checked"
         return None
 
@@ -192,7 +212,7 @@ class ScrewChecker(StagePlanner):
         self._publish_plan()
 
     def _beside_the_head(self, view: ViewChoice) -> ViewChoice:
-        """A board reading of a screw whose head was read: the beam moved along the wall from where
+        """A reading around or beside a head that was read: the beam moved along the wall from where
         it was on the head, the arm's joints solved from the head's (the same posture, all but a
         centimetre or two: a reading from another posture differs by its calibration errors, up to
         0.8 mm on seed 7, more than the noise). Otherwise, or if that fails, the view as planned."""
@@ -200,13 +220,14 @@ class ScrewChecker(StagePlanner):
         if view.extra["side"] == "head" or view.extra["option"] or at is None:
             return view
         pose, joints = at
-        position = pose[:3, 3] + OFFSETS[view.extra["side"]] * self.config.beside_m * view.extra["beside"]
+        position = pose[:3, 3] + view.extra["offset"]
         q = self.joints_near(self.config.frame, pose[:3, :3], position, joints)
         return replace(view, joints=q) if q is not None else view
 
     def view_failed(self, view: ViewChoice, result: MoveResult) -> None:
-        """Try the beam from the next of the ``alternatives`` (the same spot); skip when none is left."""
-        alternative = self.oblique_alternative(view)
+        """Try the beam from the next of the ``alternatives`` (the same spot); skip when none is left.
+        A reading around the head is not worth the detours: the centre's stands without it."""
+        alternative = None if view.extra["side"] in AROUND else self.oblique_alternative(view)
         if alternative is not None:
             self.plan.insert(0, alternative)
             return
@@ -218,16 +239,23 @@ class ScrewChecker(StagePlanner):
         return self.all_patches or self._known_patches()
 
     def _judge(self, i: int) -> None:
-        got = [self.readings.get((i, side)) for side in SIDES]
-        if any(g is None for g in got):
+        """Once the board is read both sides (its views come last of a screw's), from the head
+        readings there are (the centre's, and those around it not skipped)."""
+        board = [self.readings.get((i, side)) for side in BOARD]
+        centre = self.readings.get((i, "head"))
+        if centre is None or any(b is None for b in board):
             return
+        names = ["centre"] + [a for a in AROUND if (i, a) in self.readings]
+        heads = [centre] + [self.readings[(i, a)] for a in names[1:]]
         s = self.checked[i]
         wall = self._wall_at(np.array(s.position_m))
-        p = protrusion_mm(got[0], got[1:], np.array(wall.normal))
+        k, p = standing_out(heads, board, np.array(wall.normal))
         self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
                                                                                   self.config.recessed_mm),
-                                               "laser_head_m": tuple(float(v) for v in got[0])})
-        self.log(f"{s.id}: {p:+.2f} mm -> {self.checked[i].state}")
+                                               "laser_head_m": tuple(float(v) for v in heads[k])})
+        self.log(f"{s.id}: {p:+.2f} mm -> {self.checked[i].state}"
+                 + (f" (of {len(heads)} head readings, the {names[k]})"
+                    if len(heads) > 1 else ""))
         self.publish("screws", ScrewDetections(header=Header(stamp_ns=self.now(), frame_id="world"),
                                                screws=self.checked, frames=self.detections.frames,
                                                threshold=self.detections.threshold))

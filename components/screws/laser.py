@@ -1,10 +1,12 @@
 """A screw's state from the laser range finders: how far its head stands off the board.
 
-Three readings of the same finder (``lrf_0``, ±0.5 mm): one on the head, one ``beside_m`` to
-each side of it along the wall, each turned into a world point through the believed pose of that
-capture. The board's level at the screw is the mean of the two beside points, which cancels the
-wall's local slope (a bulge); the head's height above it along the wall's normal is the
-protrusion. Beyond ``loose_mm`` the screw is loose, below ``recessed_mm`` recessed (thresholds from
+Readings of the same finder (``lrf_0``, ±0.5 mm), each turned into a world point through the
+believed pose of its capture: on the head, and ``beside_m`` to each side of it along the wall. The
+board's level at the screw is the mean of the two beside points, which cancels the wall's local
+slope (a bulge); the head's height above it along the wall's normal is the protrusion. The head
+may be read at a few spots around where the detector put it (``standing_out``): one beam misses a
+4 mm head when the detection and the believed pose are off by that much together (seed 3's loose
+screw_28 read flush so). Beyond ``loose_mm`` the screw is loose, below ``recessed_mm`` recessed (thresholds from
 the mission), else ok. Written here: no library has it.
 """
 from __future__ import annotations
@@ -27,6 +29,17 @@ def protrusion_mm(head: np.ndarray, beside: list[np.ndarray], normal: np.ndarray
     """Head above (+) / below (-) the board level the beside points give, along ``normal``."""
     n = np.asarray(normal, float) / np.linalg.norm(normal)
     return float(1e3 * n @ (np.asarray(head) - np.mean(beside, axis=0)))
+
+
+def standing_out(heads: list[np.ndarray], beside: list[np.ndarray], normal: np.ndarray) -> tuple[int, float]:
+    """Of several readings around a head, the one standing out most from the board level (above it
+    for a loose head, into its dimple for a recessed one) and its protrusion: a reading that
+    missed the head reads the board, level with the beside points, and one on it reads the head.
+    An ok head (0.3 mm proud) is read so within the finder's noise (σ 0.17 mm): the choice moves it
+    by a fraction of a millimetre, far from either threshold."""
+    p = [protrusion_mm(h, beside, normal) for h in heads]
+    k = int(np.argmax(np.abs(p)))
+    return k, p[k]
 
 
 def state(protrusion: float, loose_mm: float, recessed_mm: float) -> str:
