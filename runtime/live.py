@@ -177,7 +177,7 @@ class LiveRunner:
         self.sink.declare(ex.output_topics.values())
         if self.mission.clock.lockstep:
             self.gate = StepGate(self.bus, self.spec.name, self.incarnation, codecs,
-                                 log=self.sink.log)
+                                 log=self.sink.log, producer_alive=self.peers.producer_alive)
             self.sink.kept = self.gate.outbox.keep  # for a consumer whose copy is lost on the way
             ex.emitted = []  # the acks report what went out, in order
         else:

@@ -38,7 +38,10 @@ from schemas.header import Header
 from schemas.mission import Mission
 from schemas.std import MessageId, StepAck, StepGrant
 
-DELIVERY_WAIT_S = 30.0  # a granted message its producer cannot hand on either (the producer died) is given up
+DELIVERY_WAIT_S = 600.0  # a granted message that has not come from a producer that lives is waited for this
+# long (seed 5's registrar, encoding its million-point models three missions to 2 cores, did not answer the
+# outbox query for over 30 s); one whose producer is gone is given up at once
+PATIENCE_NOTE_S = 30.0  # a wait this long for a granted message is logged (once)
 RECOVER_AFTER_S = 3.0  # a granted message not here by then is fetched from its producer's outbox
 REGRANT_S = 20.0  # a grant not acked by then is sent again (lost on the way, or its ack was)
 MAX_BATCH = 50  # steps the clock provider may take in one grant while nobody consumes what it publishes
@@ -92,10 +95,12 @@ class StepGate:
     """
 
     def __init__(self, bus: Bus, node: str, incarnation: int, header_codecs: dict[str, object],
-                 log: Callable[[str, str], None] = lambda level, text: None):
+                 log: Callable[[str, str], None] = lambda level, text: None,
+                 producer_alive: Callable[[str, int], str | None] = lambda node, incarnation: None):
         self.bus, self.node, self.incarnation = bus, node, incarnation
         self.codecs = header_codecs
         self.log = log  # (level, text)
+        self.producer_alive = producer_alive  # None while it lives, else why not (PeerWatch)
         self.inbox: dict[MessageId, RawMessage] = {}
         self.recovered: set[MessageId] = set()  # fetched: the late original is not kept
         self.cv = threading.Condition()
@@ -152,9 +157,11 @@ class StepGate:
 
     def take(self, mid: MessageId, stopping: threading.Event) -> RawMessage | None:
         """The granted message ``mid``: from the inbox, else (not here after RECOVER_AFTER_S) from
-        its producer's outbox; None only when stopping or when nobody can hand it on any more."""
+        its producer's outbox; None only when stopping or when nobody can hand it on any more (its
+        producer no longer keeps it, is gone, or has not answered for ``DELIVERY_WAIT_S``)."""
         start = time.monotonic()
         ask_at = start + RECOVER_AFTER_S
+        told = False  # that it is waited for, once
         with self.cv:
             while mid not in self.inbox:
                 if stopping.is_set():
@@ -172,10 +179,16 @@ class StepGate:
                         self.recovered.add(mid)
                         self.log("warning", f"lockstep: granted message {list(mid)} was lost on the way; fetched from {mid[1]}")
                         return got
-                    if isinstance(got, str) or now - start >= DELIVERY_WAIT_S:
-                        self.log("error", f"lockstep: granted message {list(mid)} never arrived and "
-                                  f"{got or f'{mid[1]} does not answer'}; skipped")
+                    why = got if isinstance(got, str) else self.producer_alive(mid[1], mid[2])
+                    if why is None and now - start >= DELIVERY_WAIT_S:
+                        why = f"{mid[1]} has not answered for {DELIVERY_WAIT_S:.0f} s"
+                    if why is not None:
+                        self.log("error", f"lockstep: granted message {list(mid)} never arrived and {why}; skipped")
                         return None
+                    if now - start >= PATIENCE_NOTE_S and not told:
+                        told = True
+                        self.log("warning", f"lockstep: granted message {list(mid)} not here after "
+                                 f"{now - start:.0f} s; {mid[1]} lives, waiting for it")
                     ask_at = time.monotonic() + RECOVER_AFTER_S
                     continue
                 self.cv.wait(min(ask_at - now, 0.2))

@@ -5,7 +5,8 @@ A zenoh session that closes drops what still waits in its send queues; when a co
 highest seq it has handled (or the recorder written) per topic and incarnation; a stopping node
 keeps its session open until everyone who consumes its topics is there. Peers that said they
 stopped or failed, or were not heard from for ``PEER_ALIVE_S`` (crashed, elsewhere), are not
-waited for.
+waited for. The same watch tells a lockstep consumer whether the producer of a granted message that
+has not come can still hand it on (``producer_alive``).
 """
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from schemas.std import Heartbeat, Lifecycle
 STALL_S = 10.0  # stop waiting for consumers that make no progress for this long
 PEER_ALIVE_S = 10.0  # a peer heard from this recently is waited for (a back-pressured peer's
 # heartbeats queue behind its data and can be seconds late), unless it said it stopped or failed
+PRODUCER_SILENT_S = 30.0  # a producer not heard from for this long cannot hand on what it owes
 
 
 def consumers_by_wiring(mission: Mission, me: str) -> dict[str, set[str]]:
@@ -38,6 +40,12 @@ class PeerWatch:
         self.mission, self.me, self.incarnation = mission, me, incarnation
         self.peers: dict[str, tuple[dict[str, int], float]] = {}  # node -> (seen seqs, when heard)
         self.gone: set[str] = set()
+        self.heard: dict[str, tuple[int, float]] = {}  # node -> (newest incarnation, when last heard)
+        self.started = time.monotonic()
+
+    def _heard(self, node: str, incarnation: int) -> None:
+        newest = max(incarnation, self.heard.get(node, (incarnation, 0.0))[0])
+        self.heard[node] = (newest, time.monotonic())
 
     def on_beat(self, raw: RawMessage) -> None:
         try:
@@ -45,16 +53,30 @@ class PeerWatch:
         except Exception:
             return
         self.peers[beat.node] = (beat.seen_seq, time.monotonic())
+        self._heard(beat.node, beat.incarnation)
 
     def on_life(self, raw: RawMessage) -> None:
         try:
             ev = Lifecycle.codec().decode(raw.payload)
         except Exception:
             return
+        self._heard(ev.node, ev.incarnation)
         if ev.state in ("stopped", "failed"):
             self.gone.add(ev.node)
         elif ev.state in ("starting", "ready"):  # restarted
             self.gone.discard(ev.node)
+
+    def producer_alive(self, node: str, incarnation: int) -> str | None:
+        """None while ``node``'s ``incarnation`` may still hand on what it published; else why not:
+        it said it stopped or failed, a newer incarnation took its place, or it has been silent for
+        ``PRODUCER_SILENT_S`` (a busy node still beats: its heartbeat thread runs beside its work)."""
+        newest, at = self.heard.get(node, (incarnation, self.started))
+        if newest > incarnation:
+            return f"{node} was restarted (incarnation {newest})"
+        if node in self.gone:
+            return f"{node} has stopped"
+        silent = time.monotonic() - at
+        return f"{node} has not been heard from for {silent:.0f} s" if silent >= PRODUCER_SILENT_S else None
 
     def await_consumers(self, sent: dict[str, int]) -> None:
         """Block until every consumer of ``sent`` (topic -> messages published) has seen them all."""

@@ -201,3 +201,70 @@ def test_a_granted_message_whose_producer_is_gone_is_given_up_with_an_error(tmp_
     assert logged and logged[0][0] == "error" and "fast/value" in logged[0][1] and "skipped" in logged[0][1]
     gate.inbox[("fast/value", "fast", 0, 8)] = RawMessage("fast/value", b"{}")
     assert gate.take(("fast/value", "fast", 0, 8), threading.Event()).body == b"{}"
+
+
+def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_when_it_is_gone(monkeypatch):
+    """A producer too busy to answer the outbox query (seed 5's registrar, encoding its models with
+    three missions on 2 cores, took over 30 s) still beats: the consumer waits for its message, and
+    says so once. It gives up at once when a newer incarnation of the producer is heard (it was
+    restarted: the old one's messages are gone), and when the producer falls silent."""
+    import threading
+    import time
+
+    import runtime.lockstep as lockstep
+    import runtime.peers as peers
+    from runtime.bus import RawMessage
+    from runtime.lockstep import StepGate
+    from runtime.peers import PeerWatch
+    from schemas.mission import Mission
+    from schemas.std import Heartbeat
+
+    class BusyProducer:  # its outbox never answers in time
+        def publisher(self, topic):
+            return None
+
+        def queryable(self, expr, answer):
+            pass
+
+        def subscribe(self, expr, cb):
+            pass
+
+        def get(self, topic, timeout_s):
+            time.sleep(0.02)
+            return None
+
+    monkeypatch.setattr(lockstep, "RECOVER_AFTER_S", 0.05)
+    monkeypatch.setattr(lockstep, "PATIENCE_NOTE_S", 0.2)
+    monkeypatch.setattr(peers, "PRODUCER_SILENT_S", 0.5)
+    mission = Mission.model_validate({"name": "m", "nodes": [{"name": "fast", "component": "components.demo.nodes:Counter"}]})
+    watch = PeerWatch(mission, "acc", 0)
+    beat = lambda incarnation: watch.on_beat(RawMessage("_heartbeat/fast", Heartbeat.codec().encode(  # noqa: E731
+        Heartbeat(node="fast", incarnation=incarnation, pid=1))))
+    logged = []
+    gate = StepGate(BusyProducer(), "acc", 0, {}, log=lambda level, text: logged.append((level, text)),
+                    producer_alive=watch.producer_alive)
+    late = ("fast/value", "fast", 0, 3)
+
+    def beats_then_sends(until: float):
+        while time.monotonic() < until:
+            beat(0)
+            time.sleep(0.05)
+        with gate.cv:
+            gate.inbox[late] = RawMessage("fast/value", b"late")
+            gate.cv.notify_all()
+
+    start = time.monotonic()
+    threading.Thread(target=beats_then_sends, args=(start + 1.5,), daemon=True).start()
+    assert gate.take(late, threading.Event()).body == b"late"  # 1.5 s: three times the silence that ends a wait
+    assert time.monotonic() - start >= 1.4
+    assert [level for level, _ in logged] == ["warning"] and "fast lives, waiting" in logged[0][1]
+    logged.clear()
+    beat(1)  # restarted: incarnation 0's message can come from nobody
+    start = time.monotonic()
+    assert gate.take(("fast/value", "fast", 0, 4), threading.Event()) is None
+    assert time.monotonic() - start < 0.5
+    assert logged[-1][0] == "error" and "fast was restarted (incarnation 1)" in logged[-1][1]
+    start = time.monotonic()  # incarnation 1 falls silent
+    assert gate.take(("fast/value", "fast", 1, 0), threading.Event()) is None
+    assert 0.3 <= time.monotonic() - start < 1.5
+    assert "fast has not been heard from" in logged[-1][1]
