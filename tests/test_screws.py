@@ -151,15 +151,17 @@ def test_the_laser_tells_loose_recessed_and_ok_on_a_sloping_wall():
         assert state(p, 1.5, -0.6) == expected
     # several readings around a head: the one standing out from the board is the head's. A loose
     # head the centre's beam missed (it read the board) is still loose; a recessed one read in its
-    # dimple's flank still recessed; an ok one stays ok whichever reading stands out by noise
+    # dimple's flank still recessed; an ok one keeps its centre's reading whatever the noise around
     beside = [board(-0.015), board(0.015)]
     on = lambda mm, x=0.0: board(x) + mm * 1e-3 * n  # noqa: E731
     k, p = standing_out([on(0.0), on(3.2, 0.0025), on(0.0, -0.0025)], beside, n)
     assert (k, state(p, 1.5, -0.6)) == (1, "loose") and p == pytest.approx(3.2, abs=0.21)  # the slope over 2.5 mm
     k, p = standing_out([on(-0.3), on(-1.4, 0.0025), on(-0.5, -0.0025)], beside, n)
     assert (k, state(p, 1.5, -0.6)) == (1, "recessed")
-    k, p = standing_out([on(0.3), on(0.45, 0.0025), on(-0.1, -0.0025), on(0.0, 0.001)], beside, n)
-    assert (k, state(p, 1.5, -0.6)) == (1, "ok")
+    k, p = standing_out([on(-1.4), on(-0.5, 0.0025), on(-1.3, -0.0025)], beside, n)
+    assert (k, state(p, 1.5, -0.6)) == (0, "recessed")  # the centre on it, another on the flank
+    k, p = standing_out([on(0.3), on(-0.15, 0.0025), on(0.0, -0.0025), on(0.6, 0.001)], beside, n)
+    assert (k, p) == (0, pytest.approx(0.3))  # within the finder's noise of the centre: the centre's
     assert standing_out([on(0.3)], beside, n)[1] == pytest.approx(0.3)  # one reading: the paper's
     ranges = LaserRanges(names=["lrf_0", "lrf_1"], distances_m=[0.25, 0.0], origins_m=[(1, 1, 1), (0, 0, 0)],
                          directions=[(0, 1, 0), (0, 1, 0)])

@@ -52,6 +52,8 @@ class ScrewChecker(StagePlanner):
         head_spread_mm: float = Field(2.5, ge=0, lt=5, description="the head read also this far from its "
                                       "detected centre, along the wall both ways (0: the centre alone, "
                                       "the paper's one reading); the reading standing out is the head's")
+        head_apart_mm: float = Field(0.5, gt=0, description="a reading around the head counts as standing out "
+                                     "when it differs from the centre's by more (2 σ of two readings' noise)")
         corner_clearance_m: float = Field(0.03, ge=0, description="a board reading nearer another surface than "
                                           "this (an inside corner) is taken up and down the wall instead; the "
                                           "segmenter's planes come from the fine map's 2 cm voxels and can stand "
@@ -249,7 +251,7 @@ class ScrewChecker(StagePlanner):
         heads = [centre] + [self.readings[(i, a)] for a in names[1:]]
         s = self.checked[i]
         wall = self._wall_at(np.array(s.position_m))
-        k, p = standing_out(heads, board, np.array(wall.normal))
+        k, p = standing_out(heads, board, np.array(wall.normal), self.config.head_apart_mm)
         self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
                                                                                   self.config.recessed_mm),
                                                "laser_head_m": tuple(float(v) for v in heads[k])})

@@ -31,14 +31,17 @@ def protrusion_mm(head: np.ndarray, beside: list[np.ndarray], normal: np.ndarray
     return float(1e3 * n @ (np.asarray(head) - np.mean(beside, axis=0)))
 
 
-def standing_out(heads: list[np.ndarray], beside: list[np.ndarray], normal: np.ndarray) -> tuple[int, float]:
-    """Of several readings around a head, the one standing out most from the board level (above it
-    for a loose head, into its dimple for a recessed one) and its protrusion: a reading that
-    missed the head reads the board, level with the beside points, and one on it reads the head.
-    An ok head (0.3 mm proud) is read so within the finder's noise (σ 0.17 mm): the choice moves it
-    by a fraction of a millimetre, far from either threshold."""
+def standing_out(heads: list[np.ndarray], beside: list[np.ndarray], normal: np.ndarray,
+                 margin_mm: float = 0.5) -> tuple[int, float]:
+    """Of several readings around a head (the centre's first), the head's and its protrusion: the
+    centre's, unless others differ from it by more than ``margin_mm`` (the finder's noise between
+    two readings is σ 0.24 mm) — then, of those and the centre, the one standing out most from the
+    board level (above it for a loose head, into its dimple for a recessed one). A reading that
+    missed the head reads the board, level with the beside points, one on it the head; an ok head
+    (0.3 mm proud) keeps its centre's reading, so noise elsewhere cannot push it to a threshold."""
     p = [protrusion_mm(h, beside, normal) for h in heads]
-    k = int(np.argmax(np.abs(p)))
+    apart = [0] + [k for k in range(1, len(p)) if abs(p[k] - p[0]) > margin_mm]
+    k = max(apart, key=lambda j: abs(p[j]))
     return k, p[k]
 
 
