@@ -1,4 +1,5 @@
-"""Cross-source registration, one run: CICP vs Open3D ICP vs small_gicp vs KISS-ICP.
+"""Cross-source registration, one run: CICP vs plain (point-to-point) ICP vs Open3D's point-to-plane
+ICP vs small_gicp vs KISS-ICP.
 
 The pair is made by the sim's own sensors (``components.sim.clouds``): a dense local model (D415
 frames of the mockup's corner from 0.5 m, floor to top edge, 2 mm spacing) and a sparse site model
@@ -28,12 +29,17 @@ import numpy as np  # noqa: E402
 
 from bench.common import write_result  # noqa: E402
 from components.registration.cicp import CICPConfig, cicp, surfels_of  # noqa: E402
-from components.registration.icp import estimate_normals, point_to_plane, pose_error, transform_points  # noqa: E402
+from components.registration.icp import (estimate_normals, point_to_plane, point_to_point, pose_error,  # noqa: E402
+                                         transform_points)
 from components.sim.clouds import cross_source_pair, perturbation  # noqa: E402
 
 
 def icp_open3d(source, target, prepared):
     return point_to_plane(source, target, prepared, schedule_m=(0.08, 0.03, 0.01)).transform
+
+
+def icp_plain(source, target, prepared):
+    return point_to_point(source, target, schedule_m=(0.08, 0.03, 0.01))
 
 
 def cicp_run(source, target, prepared):
@@ -74,11 +80,11 @@ def prepare(method: str, target: np.ndarray, spacing_m: float):
     return None
 
 
-METHODS = {"cicp": cicp_run, "icp": icp_open3d, "small_gicp": gicp_small, "kiss-icp": kiss}
+METHODS = {"cicp": cicp_run, "plain_icp": icp_plain, "icp": icp_open3d, "small_gicp": gicp_small, "kiss-icp": kiss}
 
 
 def available() -> list[str]:
-    out = ["cicp", "icp"]
+    out = ["cicp", "plain_icp", "icp"]
     for name, module in (("small_gicp", "small_gicp"), ("kiss-icp", "kiss_icp")):
         try:
             __import__(module)
@@ -120,6 +126,9 @@ def run(trials: int, seed: int) -> dict:
                       f"{rows[m]['translation_mm_median']:6.1f} mm  {rows[m]['seconds_median']:.2f} s", flush=True)
             for m in methods:
                 rows[m]["translation_vs_icp"] = rows[m]["translation_mm_median"] / rows["icp"]["translation_mm_median"]
+                plain = rows["plain_icp"]
+                rows[m]["rotation_vs_plain_icp"] = rows[m]["rotation_deg_median"] / plain["rotation_deg_median"]
+                rows[m]["translation_vs_plain_icp"] = rows[m]["translation_mm_median"] / plain["translation_mm_median"]
                 rows[m]["time_vs_icp"] = rows[m]["seconds_median"] / rows["icp"]["seconds_median"]
             case[f"{ratio}:1"] = {"site_points": len(site), "dense_points": len(dense), "methods": rows}
         out["with_multipath" if multipath else "without_multipath"] = case

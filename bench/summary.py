@@ -151,14 +151,17 @@ def registration(d: dict) -> list[str]:
     out = [f"**Registration** (`bench/registration.py`: a dense D415 model of the mockup's corner vs a sparse "
            f"Kinect site model, moved {d['perturbation']} and registered back, {d['trials']} draws, medians; "
            "translation error at the model's centre, against the truth):", "",
-           "| site model | ratio | method | rotation ° | translation mm | s per registration | translation vs ICP | time vs ICP |",
-           "|---|---|---|---|---|---|---|---|"]
+           "| site model | ratio | method | rotation ° | translation mm | s per registration | rotation vs plain ICP "
+           "| translation vs plain ICP | translation vs point-to-plane ICP | time vs point-to-plane ICP |",
+           "|---|---|---|---|---|---|---|---|---|---|"]
     for case, ratios in d["cases"].items():
         for ratio, row in ratios.items():
             for m, r in row["methods"].items():
+                plain = (f"{r['rotation_vs_plain_icp']:.2f} | {r['translation_vs_plain_icp']:.2f}"
+                         if "rotation_vs_plain_icp" in r else "– | –")  # results from before the plain row
                 out.append(f"| {case.replace('_', ' ')} | {ratio} | {m} | {r['rotation_deg_median']:.3f} | "
-                           f"{r['translation_mm_median']:.1f} | {r['seconds_median']:.2f} | {r['translation_vs_icp']:.2f} | "
-                           f"{r['time_vs_icp']:.3f} |")
+                           f"{r['translation_mm_median']:.1f} | {r['seconds_median']:.2f} | {plain} | "
+                           f"{r['translation_vs_icp']:.2f} | {r['time_vs_icp']:.3f} |")
     return out
 
 

@@ -57,6 +57,30 @@ def test_cicp_keeps_one_representative_per_surface_and_voxel():
         assert sorted(np.argmax(np.abs(s.normals), axis=1).tolist()) == [0, 1]
 
 
+def test_cicp_voxels_follow_the_sparser_cloud_so_a_4_cm_site_still_registers(corner):
+    """A site model at 4 cm spacing (100:1 against a 4 mm local model): in fixed 3 cm voxels most
+    of its voxels hold one or two points, its clusters fall under ``min_points``, and CICP turned
+    the model by degrees (measured 7.5 and 29 degrees, 0.4-0.6 m); with the voxel three times the
+    sparser cloud's spacing it recovers the transform to a tenth of a degree and a few mm."""
+    from components.registration.cicp import spacing
+    from components.sim.clouds import spaced
+
+    _, _, dense = corner
+    site = spaced(dense[1::2], 0.04)
+    assert spacing(site) == pytest.approx(0.04, rel=0.35)
+    rng = np.random.default_rng(11)
+    centre = dense.mean(axis=0)
+    fixed = []
+    for _ in range(2):
+        P = perturbation(1.5, 0.027, centre, rng)
+        moved = transform_points(P, dense[::2])
+        rot, trans = pose_error(cicp(moved, site).transform, np.linalg.inv(P), centre)
+        assert rot < 0.3 and trans < 3e-3, (rot, trans)
+        fixed.append(pose_error(cicp(moved, site, config=CICPConfig(spacing_voxels=0.01)).transform,
+                                np.linalg.inv(P), centre)[0])
+    assert min(fixed) > 2.0, fixed  # the twin: the fixed 3 cm voxel, as before
+
+
 def test_a_flat_frame_is_corrected_only_where_its_geometry_pins_it():
     rng = np.random.default_rng(1)
     plane = np.column_stack([rng.uniform(-0.3, 0.3, 5000), rng.uniform(-0.2, 0.2, 5000), np.zeros(5000)])

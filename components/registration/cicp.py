@@ -6,7 +6,10 @@ pattern) is weighted by wherever the dense cloud happens to be densest, and each
 stands for a whole patch of the dense one. CICP first selects the points to match, the same way
 in both clouds:
 
-1. both clouds are voxelised with one voxel size (``voxel_m``);
+1. both clouds are voxelised with one voxel size (``voxel_m``, or ``spacing_voxels`` times the
+   sparser cloud's point spacing when that is larger: a voxel must hold a few points of each
+   cloud's surface, or the sparse cloud's clusters fall under ``min_points`` and vanish — at a
+   4 cm site spacing and 3 cm voxels the match turned by 9-44 degrees);
 2. inside each voxel the points are clustered by the orientation of their local surface (13
    sign-free directions: the faces, edges and corners of a cube, each ~27 degrees wide at most),
    so that a voxel across a corner gives one cluster per wall;
@@ -38,7 +41,9 @@ ORIENTATIONS = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1],
 
 class CICPConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    voxel_m: float = Field(0.03, gt=0.002, description="the voxels both clouds are clustered in")
+    voxel_m: float = Field(0.03, gt=0.002, description="the voxels both clouds are clustered in (at least)")
+    spacing_voxels: float = Field(3.0, gt=0, description="... and at least this many times the sparser "
+                                  "cloud's point spacing (its median nearest-neighbour distance)")
     min_points: int = Field(3, ge=3, description="a cluster with fewer points is noise, not a surface")
     thin_m: float | None = Field(0.006, gt=0, description="clouds are first thinned to this spacing "
                                  "(Open3D voxel means; millions of dense points cost seconds for the same clusters)")
@@ -54,6 +59,8 @@ class Surfels:
     points: np.ndarray  # (n, 3)
     normals: np.ndarray  # (n, 3) unit, from the cluster's PCA
     counts: np.ndarray  # (n,) points in the cluster
+    voxel_m: float = 0.0  # the voxel they were clustered in
+    spacing_m: float = 0.0  # the cloud's point spacing (after thinning)
 
     def __len__(self) -> int:
         return len(self.points)
@@ -91,22 +98,48 @@ def representatives(points: np.ndarray, normals: np.ndarray, voxel_m: float, min
         order = np.lexsort((np.einsum("ij,ij->i", d, d), cluster))
         first = order[np.r_[0, np.flatnonzero(np.diff(cluster[order])) + 1]]
         rep = p[first[keep]]
-    return Surfels(rep, normal, counts[keep])
+    return Surfels(rep, normal, counts[keep], voxel_m)
 
 
-def surfels_of(points: np.ndarray, config: CICPConfig) -> Surfels:
+def spacing(points: np.ndarray, sample: int = 20000) -> float:
+    """The cloud's point spacing: the median distance to the nearest other point, over an evenly
+    strided sample (deterministic)."""
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points, np.float64)
+    if len(p) < 2:
+        return 0.0
+    probe = p[:: max(1, len(p) // sample)]
+    return float(np.median(cKDTree(p).query(probe, k=2)[0][:, 1]))
+
+
+def voxel_for(config: CICPConfig, *spacings: float) -> float:
+    return max(config.voxel_m, config.spacing_voxels * max(spacings))
+
+
+def surfels_of(points: np.ndarray, config: CICPConfig, voxel_m: float | None = None) -> Surfels:
+    """The cloud's representatives, in ``voxel_m`` (default: the config's rule for this cloud alone)."""
     p = thinned(points, config.thin_m)
-    normals = estimate_normals(p, radius_m=max(config.voxel_m / 2, 3 * (config.thin_m or 0.0)))
-    return representatives(p, normals, config.voxel_m, config.min_points, config.representative)
+    gap = spacing(p)
+    voxel = voxel_m if voxel_m is not None else voxel_for(config, gap)
+    normals = estimate_normals(p, radius_m=max(voxel / 2, 3 * (config.thin_m or 0.0)))
+    out = representatives(p, normals, voxel, config.min_points, config.representative)
+    out.spacing_m = gap
+    return out
 
 
 def cicp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None,
          config: CICPConfig = CICPConfig(), target_surfels: Surfels | None = None) -> Alignment:
     """The transform taking ``source`` onto ``target`` (both (n, 3) world points), by CICP.
-    ``target_surfels``: the target's representatives, when it is registered against repeatedly."""
-    src = surfels_of(source, config)
+    ``target_surfels``: the target's representatives, when it is registered against repeatedly
+    (the sparse one: its voxel is used for the source too, unless the source is the sparser)."""
     tgt = target_surfels if target_surfels is not None else surfels_of(target, config)
-    schedule = tuple(config.voxel_m * s for s in config.schedule)
+    source_gap = spacing(thinned(source, config.thin_m))
+    voxel = voxel_for(config, tgt.spacing_m, source_gap)
+    if voxel > tgt.voxel_m + 1e-12:  # the source is the sparser: both again in its voxel
+        tgt = surfels_of(target, config, voxel)
+    src = surfels_of(source, config, voxel)
+    schedule = tuple(voxel * s for s in config.schedule)
     out = gauss_newton(src.points, tgt.points, tgt.normals, init, schedule, iterations=config.iterations,
                          method="cicp")
     out.source_points, out.target_points = len(src), len(tgt)

@@ -72,6 +72,20 @@ def point_to_plane(source: np.ndarray, target: np.ndarray, target_normals: np.nd
                      len(pairs), len(source), len(target), method, stages, pairs)
 
 
+def point_to_point(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None,
+                   schedule_m: tuple[float, ...] = (0.08, 0.03, 0.01), iterations: int = 30) -> np.ndarray:
+    """Open3D's point-to-point ICP (Besl and McKay's), coarse to fine: the plain ICP the paper and
+    Tazir et al. measure CICP against (no normals: every source point pulled to its nearest target
+    point, which on a sparse target is rarely the foot of its perpendicular). Benchmarks only."""
+    src, tgt = o3d_cloud(source), o3d_cloud(target)
+    T = np.eye(4) if init is None else np.asarray(init, float).copy()
+    for dist in schedule_m:
+        result = REG.registration_icp(src, tgt, dist, T, REG.TransformationEstimationPointToPoint(),
+                                      REG.ICPConvergenceCriteria(1e-7, 1e-7, iterations))
+        T = np.asarray(result.transformation).copy()
+    return T
+
+
 def gauss_newton(source: np.ndarray, target: np.ndarray, target_normals: np.ndarray,
                  init: np.ndarray | None = None, schedule_m: tuple[float, ...] = (0.08, 0.03, 0.01),
                  kernel_m: float | None = None, iterations: int = 30, method: str = "icp",
