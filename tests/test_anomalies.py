@@ -394,3 +394,30 @@ def test_the_stereos_filled_holes_are_no_3d_evidence():
     assert np.isnan(r[:, :145]).all() and judged.mean() > 0.5 and np.abs(r[judged]).max() < 2.0
     with_fill = depth_residual(fused, K, ReliefConfig())
     assert np.nanmax(np.abs(with_fill[:, 125:200])) > 2.0
+
+
+def test_frames_a_millimetre_apart_are_aligned_before_they_vote_so_a_thin_crack_keeps_its_length():
+    """Five frames flag the same 1 mm crack, each lifted through its own believed pose 1-2 cells
+    (mm) off the others in the wall's plane: no cell has half the votes and the plain vote keeps
+    nothing of it (seed 3's crack_00 lost its thin lower third so). Each frame moved onto the
+    others' vote first, the crack is whole and still one cell wide; a frame alone is not moved,
+    nor are frames that already agree."""
+    from components.anomalies.grid import shifted
+    from components.anomalies.merge import aligned
+
+    h, w = 60, 40
+    crack = np.zeros((h, w))
+    crack[5:55, 20] = 1
+    offsets = [(0, 0), (0, 2), (1, -2), (-1, 1), (0, -1)]
+    said = [shifted(crack, *o) for o in offsets]
+    weight = [np.ones((h, w))] * len(said)
+    vote = lambda masks: sum(masks) >= 0.5 * len(masks)  # noqa: E731
+    assert not vote(said).any()
+    moved, _ = aligned(said, said, weight, 3)
+    kept = vote(moved)
+    rows, cols = np.nonzero(kept)
+    assert len(set(rows)) >= 49 and len(set(cols)) == 1  # its length, one cell wide
+    assert abs(cols[0] - 20) <= 2  # where the frames put it, not elsewhere
+    same = [crack.copy() for _ in range(4)]
+    assert all((m == crack).all() for m in aligned(same, same, weight[:4], 3)[0])
+    assert (aligned(said[:2], said[:2], weight[:2], 3)[0][1] == said[1]).all()

@@ -78,3 +78,12 @@ def lift_pixels(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_came
     z = depth[v, u].astype(np.float64)
     cam = np.column_stack([rays * z[:, None], z])
     return cam @ world_from_camera[:3, :3].T + world_from_camera[:3, 3], v * depth.shape[1] + u
+
+
+def shifted(mask: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """``mask`` moved by whole cells (what leaves the grid is lost)."""
+    out = np.zeros_like(mask)
+    h, w = mask.shape
+    out[max(rows, 0):h + min(rows, 0), max(cols, 0):w + min(cols, 0)] = \
+        mask[max(-rows, 0):h + min(-rows, 0), max(-cols, 0):w + min(-cols, 0)]
+    return out

@@ -22,7 +22,7 @@ import numpy as np
 from components.anomalies.creases import facing
 from components.anomalies.edges import pixel_area_mm2
 from components.anomalies.fusion import FusionConfig, fuse, view_weight
-from components.anomalies.grid import Surface, lift_pixels
+from components.anomalies.grid import Surface, lift_pixels, shifted
 from components.anomalies.relief import ReliefConfig, relief_map
 from schemas.inspection import AnomalyDetection, AnomalyDetections, VolumetricDefect
 
@@ -55,7 +55,7 @@ class SurfaceVotes:
     def __init__(self, surfaces: list[Surface], assign_m: float = 0.06, vote: float = 0.5, max_normal_deg: float = 30.0,
                  judge_margin_px: int = 12, feather_m: float = 0.3, join_m: float = 0.015,
                  min_area_mm2: float = 150.0, crack_width_mm: float = 12.0, fusion: FusionConfig = FusionConfig(),
-                 relief_config: ReliefConfig = ReliefConfig()):
+                 relief_config: ReliefConfig = ReliefConfig(), align_m: float = 0.0):
         self.surfaces = surfaces
         self.fusion = fusion
         self.cos_normal = float(np.cos(np.radians(max_normal_deg)))
@@ -63,6 +63,7 @@ class SurfaceVotes:
         # pieces of one anomaly closer than this are one (a crack the views split where they meet)
         self.join_cells = 2 * int(round(join_m / 2 / surfaces[0].px_m)) + 1 if surfaces else 1
         self.assign_m, self.vote = assign_m, vote
+        self.align_cells = int(round(align_m / surfaces[0].px_m)) if surfaces else 0
         self.min_area_mm2, self.crack_width_mm = min_area_mm2, crack_width_mm
         self.seen = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
         self.hits = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
@@ -253,16 +254,22 @@ class SurfaceVotes:
         yes, total, area, area_weight = np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w)), np.zeros((h, w))
         rr, cc = np.mgrid[r0:r1, c0:c1]
         reach = self.feather_m / surface.px_m
+        said_by, mm2_by, weight_by = [], [], []
         for f in frames:
             inside = np.zeros((h, w), np.uint8)
             cv2.fillPoly(inside, [f.hull - np.array([c0, r0], np.int32)], 1)
             # not by the frames' light: that is the fusion's to weigh (the 2-D decision alone is every candidate)
-            weight = np.clip(1.0 - np.hypot(rr - f.centre[0], cc - f.centre[1]) / reach, 0.05, 1.0) * (inside > 0)
+            weight_by.append(np.clip(1.0 - np.hypot(rr - f.centre[0], cc - f.centre[1]) / reach, 0.05, 1.0) * (inside > 0))
             said, mm2 = np.zeros((h, w)), np.zeros((h, w))
             fr, fc = np.divmod(f.flagged, surface.width)
             here = (fr >= r0) & (fr < r1) & (fc >= c0) & (fc < c1)
             said[fr[here] - r0, fc[here] - c0] = f.majority[here]
             mm2[fr[here] - r0, fc[here] - c0] = f.flagged_mm2[here]
+            said_by.append(said)
+            mm2_by.append(mm2)
+        if self.align_cells:
+            said_by, mm2_by = aligned(said_by, mm2_by, weight_by, self.align_cells)
+        for f, weight, said, mm2 in zip(frames, weight_by, said_by, mm2_by):
             yes += weight * said
             # the area also by the frame's light: one in shadow misses part of a stain's extent
             # (seed 7's discoloration_00: -12 % without, -7 % with it); the cells stay the vote's
@@ -295,6 +302,33 @@ class SurfaceVotes:
                                 centroid_m=tuple(float(x) for x in centroid), area_mm2=area, length_mm=float(length),
                                 mean_width_mm=float(width), frames=max(frames, 1), support=min(support, 1.0),
                                 **evidence)
+
+
+def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarray], reach: int,
+            min_cells: int = 20) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Each frame's flagged cells of one candidate moved by the whole-cell shift (within ``reach``
+    either way) that lays them best on the other frames' weighted vote. Frames lifted through
+    believed poses disagree by a millimetre or two in the wall's plane (what their geometry does
+    not pin: the common-source ICP corrects only off the wall); a crack 1-2 mm wide then gets
+    fewer than half the votes along its thin stretches and loses them (seed 3's crack_00: its
+    thin lower third, the centroid 8.7 mm up). Only frame against frame: where all of them are
+    off together stays unknown, as it must. Written here: a 2-D search over a few cells, no
+    library registers binary masks so."""
+    said, mm2 = list(said), list(mm2)
+    shifts = [(r, c) for r in range(-reach, reach + 1) for c in range(-reach, reach + 1)]
+    shifts.sort(key=lambda rc: (abs(rc[0]) + abs(rc[1]), rc))  # ties: the smallest shift
+    if len(said) < 3:
+        return said, mm2
+    total = sum(weight)
+    for j in range(len(said)):
+        if said[j].sum() < min_cells:
+            continue
+        others = sum(w * s for i, (w, s) in enumerate(zip(weight, said)) if i != j)
+        share = np.where(total - weight[j] > 0, others / np.maximum(total - weight[j], 1e-9), 0.0)
+        best = max(shifts, key=lambda rc: float((shifted(said[j], *rc) * share).sum()))
+        if best != (0, 0):
+            said[j], mm2[j] = shifted(said[j], *best), shifted(mm2[j], *best)
+    return said, mm2
 
 
 def _png(image: np.ndarray) -> bytes:

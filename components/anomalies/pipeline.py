@@ -35,6 +35,8 @@ class PipelineConfig(BaseModel):
                             "on it (bulges reach 3 cm)")
     vote: float = Field(0.5, gt=0, le=1, description="a cell is a candidate where this share of its frames flagged it")
     crack_width_mm: float = Field(12.0, gt=0, description="an anomaly thinner on average is a crack")
+    align_m: float = Field(0.003, ge=0, description="each frame's flagged cells of a candidate may move this far "
+                           "(whole cells) to lie best on the other frames' vote (0: not moved)")
 
 
 class AnomalyPipeline:
@@ -42,7 +44,8 @@ class AnomalyPipeline:
         c = self.config = config
         self.surfaces = [Surface.of_patch(name, p, c.mm_per_px, c.margin_m) for name, p in surfaces]
         self.votes = SurfaceVotes(self.surfaces, c.assign_m, c.vote, min_area_mm2=c.edges.min_area_mm2,
-                                  crack_width_mm=c.crack_width_mm, fusion=c.fusion, relief_config=c.relief)
+                                  crack_width_mm=c.crack_width_mm, fusion=c.fusion, relief_config=c.relief,
+                                  align_m=c.align_m)
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
             ranges: LaserRanges | None = None) -> tuple[Regions, np.ndarray, int]:

@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from components.anomalies.grid import Surface
+from components.anomalies.grid import Surface, shifted  # noqa: F401 (shifted: the evaluator's too)
 from runtime.recording import Recording
 from schemas.inspection import AnomalyDetections, InspectionReport
 
@@ -98,15 +98,6 @@ def tolerant_iou(T: np.ndarray, D: np.ndarray, tolerance_px: float) -> float:
     near_T = cv2.distanceTransform((~T).astype(np.uint8), cv2.DIST_L2, 5) <= tolerance_px
     near_D = cv2.distanceTransform((~D).astype(np.uint8), cv2.DIST_L2, 5) <= tolerance_px
     return float(((near_T & D).sum() + (near_D & T).sum()) / max(T.sum() + D.sum(), 1))
-
-
-def shifted(mask: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """``mask`` moved by whole cells (what leaves the grid is lost)."""
-    out = np.zeros_like(mask)
-    h, w = mask.shape
-    out[max(rows, 0):h + min(rows, 0), max(cols, 0):w + min(cols, 0)] = \
-        mask[max(-rows, 0):h + min(-rows, 0), max(-cols, 0):w + min(-cols, 0)]
-    return out
 
 
 def surface_offset(truth: np.ndarray, detected: np.ndarray, max_cells: int) -> tuple[int, int]:
