@@ -20,7 +20,10 @@ from schemas.std import Heartbeat, Lifecycle
 STALL_S = 10.0  # stop waiting for consumers that make no progress for this long
 PEER_ALIVE_S = 10.0  # a peer heard from this recently is waited for (a back-pressured peer's
 # heartbeats queue behind its data and can be seconds late), unless it said it stopped or failed
-PRODUCER_SILENT_S = 30.0  # a producer not heard from for this long cannot hand on what it owes
+PRODUCER_SILENT_S = 300.0  # a producer not heard from for this long cannot hand on what it owes. Long: a
+# node in a native call that holds Python's lock does not beat (seed 5's registrar, four heavy processes on
+# 2 cores, was silent for 31 s), and the supervisor says when a node it runs is gone ("aborted", or
+# "restarting" with a new incarnation); this is for a producer nobody supervises here
 
 
 def consumers_by_wiring(mission: Mission, me: str) -> dict[str, set[str]]:
@@ -61,15 +64,15 @@ class PeerWatch:
         except Exception:
             return
         self._heard(ev.node, ev.incarnation)
-        if ev.state in ("stopped", "failed"):
+        if ev.state in ("stopped", "failed", "aborted"):  # "aborted": the supervisor's word for it
             self.gone.add(ev.node)
         elif ev.state in ("starting", "ready"):  # restarted
             self.gone.discard(ev.node)
 
     def producer_alive(self, node: str, incarnation: int) -> str | None:
         """None while ``node``'s ``incarnation`` may still hand on what it published; else why not:
-        it said it stopped or failed, a newer incarnation took its place, or it has been silent for
-        ``PRODUCER_SILENT_S`` (a busy node still beats: its heartbeat thread runs beside its work)."""
+        it (or its supervisor) said it stopped, failed or was aborted, a newer incarnation took its
+        place, or it has been silent for ``PRODUCER_SILENT_S``."""
         newest, at = self.heard.get(node, (incarnation, self.started))
         if newest > incarnation:
             return f"{node} was restarted (incarnation {newest})"

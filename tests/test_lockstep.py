@@ -207,7 +207,8 @@ def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_w
     """A producer too busy to answer the outbox query (seed 5's registrar, encoding its models with
     three missions on 2 cores, took over 30 s) still beats: the consumer waits for its message, and
     says so once. It gives up at once when a newer incarnation of the producer is heard (it was
-    restarted: the old one's messages are gone), and when the producer falls silent."""
+    restarted: the old one's messages are gone) or the supervisor says it aborted, and when the
+    producer falls silent for long."""
     import threading
     import time
 
@@ -217,7 +218,7 @@ def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_w
     from runtime.lockstep import StepGate
     from runtime.peers import PeerWatch
     from schemas.mission import Mission
-    from schemas.std import Heartbeat
+    from schemas.std import Heartbeat, Lifecycle
 
     class BusyProducer:  # its outbox never answers in time
         def publisher(self, topic):
@@ -268,3 +269,9 @@ def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_w
     assert gate.take(("fast/value", "fast", 1, 0), threading.Event()) is None
     assert 0.3 <= time.monotonic() - start < 1.5
     assert "fast has not been heard from" in logged[-1][1]
+    beat(1)
+    watch.on_life(RawMessage("_lifecycle/runtime", Lifecycle.codec().encode(  # the supervisor's word
+        Lifecycle(node="fast", state="aborted", incarnation=1))))
+    start = time.monotonic()
+    assert gate.take(("fast/value", "fast", 1, 1), threading.Event()) is None
+    assert time.monotonic() - start < 0.3 and "fast has stopped" in logged[-1][1]
