@@ -267,7 +267,7 @@ class SurfaceVotes:
             mm2[fr[here] - r0, fc[here] - c0] = f.flagged_mm2[here]
             said_by.append(said)
             mm2_by.append(mm2)
-        if self.align_cells:
+        if self.align_cells and voted.any() and self._thin(surface, voted):
             said_by, mm2_by = aligned(said_by, mm2_by, weight_by, self.align_cells)
         for f, weight, said, mm2 in zip(frames, weight_by, said_by, mm2_by):
             yes += weight * said
@@ -284,6 +284,14 @@ class SurfaceVotes:
         cell_area = np.zeros(near.shape)
         cell_area[r0:r1, c0:c1] = np.where(judged & local_near, area / np.maximum(area_weight, 1e-9), 0.0)
         return region, cell_area, [f.flagged for f in frames if np.isin(near_cells, f.flagged).any()]
+
+    def _thin(self, surface: Surface, voted: np.ndarray) -> bool:
+        """A crack-like candidate (mean width under ``crack_width_mm``): the only kind a millimetre
+        between frames costs votes. A stain's vote does not need the frames aligned, and moving the
+        frames that saw only part of one shrank it (seed 3: areas -2 to -4 %, IoU 0.98 -> 0.97)."""
+        rows, cols = np.nonzero(voted)
+        area = len(rows) * (surface.px_m * 1000) ** 2
+        return area / self._length_mm(surface, rows, cols) < self.crack_width_mm
 
     @staticmethod
     def _length_mm(surface: Surface, rows: np.ndarray, cols: np.ndarray) -> float:
@@ -306,7 +314,7 @@ class SurfaceVotes:
 
 def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarray], reach: int,
             min_cells: int = 20) -> tuple[list[np.ndarray], list[np.ndarray]]:
-    """Each frame's flagged cells of one candidate moved by the whole-cell shift (within ``reach``
+    """Each frame's flagged cells of one thin candidate moved by the whole-cell shift (within ``reach``
     either way) that lays them best on the other frames' weighted vote. Frames lifted through
     believed poses disagree by a millimetre or two in the wall's plane (what their geometry does
     not pin: the common-source ICP corrects only off the wall); a crack 1-2 mm wide then gets
