@@ -171,24 +171,30 @@ def test_a_message_or_grant_the_transport_loses_is_recovered_and_the_run_is_the_
     assert v.returncode == 0, v.stdout + v.stderr
 
 
+class OutboxBus:
+    """Just enough bus for a StepGate: the producer's outbox answers a query with ``answer()``."""
+
+    def __init__(self, answer):
+        self.answer = answer
+
+    def publisher(self, topic):
+        return None
+
+    def queryable(self, expr, answer):
+        pass
+
+    def subscribe(self, expr, cb):
+        pass
+
+    def get(self, topic, timeout_s):
+        return self.answer()
+
+
 def test_a_granted_message_whose_producer_is_gone_is_given_up_with_an_error(tmp_path, monkeypatch):
     """The twin: nobody can hand the lost message on (its producer no longer keeps it), so the
     consumer says which message it skipped, as an error, instead of waiting for ever."""
     from runtime.bus import RawMessage
     from runtime.lockstep import StepGate
-
-    class FakeBus:
-        def publisher(self, topic):
-            return None
-
-        def queryable(self, expr, answer):
-            pass
-
-        def subscribe(self, expr, cb):
-            pass
-
-        def get(self, topic, timeout_s):
-            return "fast no longer keeps fast/value #7"
 
     import threading
 
@@ -196,7 +202,8 @@ def test_a_granted_message_whose_producer_is_gone_is_given_up_with_an_error(tmp_
 
     monkeypatch.setattr(lockstep, "RECOVER_AFTER_S", 0.05)
     logged = []
-    gate = StepGate(FakeBus(), "acc", 0, {}, log=lambda level, text: logged.append((level, text)))
+    gate = StepGate(OutboxBus(lambda: "fast no longer keeps fast/value #7"), "acc", 0, {},
+                    log=lambda level, text: logged.append((level, text)))
     assert gate.take(("fast/value", "fast", 0, 7), threading.Event()) is None
     assert logged and logged[0][0] == "error" and "fast/value" in logged[0][1] and "skipped" in logged[0][1]
     gate.inbox[("fast/value", "fast", 0, 8)] = RawMessage("fast/value", b"{}")
@@ -220,20 +227,6 @@ def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_w
     from schemas.mission import Mission
     from schemas.std import Heartbeat, Lifecycle
 
-    class BusyProducer:  # its outbox never answers in time
-        def publisher(self, topic):
-            return None
-
-        def queryable(self, expr, answer):
-            pass
-
-        def subscribe(self, expr, cb):
-            pass
-
-        def get(self, topic, timeout_s):
-            time.sleep(0.02)
-            return None
-
     monkeypatch.setattr(lockstep, "RECOVER_AFTER_S", 0.05)
     monkeypatch.setattr(lockstep, "PATIENCE_NOTE_S", 0.2)
     monkeypatch.setattr(peers, "PRODUCER_SILENT_S", 0.5)
@@ -242,7 +235,8 @@ def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_w
     beat = lambda incarnation: watch.on_beat(RawMessage("_heartbeat/fast", Heartbeat.codec().encode(  # noqa: E731
         Heartbeat(node="fast", incarnation=incarnation, pid=1))))
     logged = []
-    gate = StepGate(BusyProducer(), "acc", 0, {}, log=lambda level, text: logged.append((level, text)),
+    busy = OutboxBus(lambda: time.sleep(0.02))  # the producer's outbox never answers in time
+    gate = StepGate(busy, "acc", 0, {}, log=lambda level, text: logged.append((level, text)),
                     producer_alive=watch.producer_alive)
     late = ("fast/value", "fast", 0, 3)
 
