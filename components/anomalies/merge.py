@@ -313,9 +313,10 @@ class SurfaceVotes:
 
 
 def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarray], reach: int,
-            min_cells: int = 20) -> tuple[list[np.ndarray], list[np.ndarray]]:
+            min_cells: int = 20, gain: float = 1.2) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Each frame's flagged cells of one thin candidate moved by the whole-cell shift (within ``reach``
-    either way) that lays them best on the other frames' weighted vote. Frames lifted through
+    either way) that lays them best on the other frames' weighted vote, if that lays ``gain``
+    times as much of them on it as where they are. Frames lifted through
     believed poses disagree by a millimetre or two in the wall's plane (what their geometry does
     not pin: the common-source ICP corrects only off the wall); a crack 1-2 mm wide then gets
     fewer than half the votes along its thin stretches and loses them (seed 3's crack_00: its
@@ -333,8 +334,12 @@ def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarr
             continue
         others = sum(w * s for i, (w, s) in enumerate(zip(weight, said)) if i != j)
         share = np.where(total - weight[j] > 0, others / np.maximum(total - weight[j], 1e-9), 0.0)
-        best = max(shifts, key=lambda rc: float((shifted(said[j], *rc) * share).sum()))
-        if best != (0, 0):
+        score = {rc: float((shifted(said[j], *rc) * share).sum()) for rc in shifts}
+        best = max(shifts, key=score.get)
+        # a frame that roughly agrees already stays: only a clear gain moves it (on seed 11 moving
+        # every frame to its best overlap bent two cracks, IoU 0.52 -> 0.35; at 1.2 they stay 0.52,
+        # at 1.5 seed 3's crack_00 lost what it gained)
+        if best != (0, 0) and score[best] >= gain * score[(0, 0)]:
             said[j], mm2[j] = shifted(said[j], *best), shifted(mm2[j], *best)
     return said, mm2
 
