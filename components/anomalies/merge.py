@@ -324,10 +324,10 @@ def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarr
     off together stays unknown, as it must. Written here: a 2-D search over a few cells, no
     library registers binary masks so."""
     said, mm2 = list(said), list(mm2)
-    shifts = [(r, c) for r in range(-reach, reach + 1) for c in range(-reach, reach + 1)]
-    shifts.sort(key=lambda rc: (abs(rc[0]) + abs(rc[1]), rc))  # ties: the smallest shift
     if len(said) < 3:
         return said, mm2
+    shifts = [(r, c) for r in range(-reach, reach + 1) for c in range(-reach, reach + 1)]
+    shifts.sort(key=lambda rc: (abs(rc[0]) + abs(rc[1]), rc))  # ties: the smallest shift
     total = sum(weight)
     for j in range(len(said)):
         if said[j].sum() < min_cells:

@@ -120,7 +120,11 @@ def voxel_for(config: CICPConfig, *spacings: float) -> float:
 def surfels_of(points: np.ndarray, config: CICPConfig, voxel_m: float | None = None) -> Surfels:
     """The cloud's representatives, in ``voxel_m`` (default: the config's rule for this cloud alone)."""
     p = thinned(points, config.thin_m)
-    gap = spacing(p)
+    return _clustered(p, spacing(p), config, voxel_m)
+
+
+def _clustered(p: np.ndarray, gap: float, config: CICPConfig, voxel_m: float | None) -> Surfels:
+    """``surfels_of`` on a cloud already thinned, whose spacing is ``gap``."""
     voxel = voxel_m if voxel_m is not None else voxel_for(config, gap)
     normals = estimate_normals(p, radius_m=max(voxel / 2, 3 * (config.thin_m or 0.0)))
     out = representatives(p, normals, voxel, config.min_points, config.representative)
@@ -134,11 +138,12 @@ def cicp(source: np.ndarray, target: np.ndarray, init: np.ndarray | None = None,
     ``target_surfels``: the target's representatives, when it is registered against repeatedly
     (the sparse one: its voxel is used for the source too, unless the source is the sparser)."""
     tgt = target_surfels if target_surfels is not None else surfels_of(target, config)
-    source_gap = spacing(thinned(source, config.thin_m))
+    source_points = thinned(source, config.thin_m)
+    source_gap = spacing(source_points)
     voxel = voxel_for(config, tgt.spacing_m, source_gap)
     if voxel > tgt.voxel_m + 1e-12:  # the source is the sparser: both again in its voxel
         tgt = surfels_of(target, config, voxel)
-    src = surfels_of(source, config, voxel)
+    src = _clustered(source_points, source_gap, config, voxel)
     schedule = tuple(voxel * s for s in config.schedule)
     out = gauss_newton(src.points, tgt.points, tgt.normals, init, schedule, iterations=config.iterations,
                          method="cicp")
