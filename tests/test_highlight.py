@@ -72,6 +72,26 @@ def test_a_cross_whose_fan_passed_the_boards_end_is_found_where_its_lines_really
     assert find_cross(_lines([far, horizontal])) is None  # two lines that do not meet: no cross
 
 
+def test_a_cross_by_an_inside_corner_is_found_where_the_line_on_the_heads_wall_meets_the_other():
+    """Seed 5's highlight of screw_23, 2 cm from the inside corner (the frame as recorded): seen at
+    yaw 40 deg, the horizontal line bends at the corner 15 px left of the vertical one; its part on
+    the other wall, produced, meets the vertical line 9 px above the cross, and through the
+    vertical line's own pixels it seemed to reach it: the servo put that point on the head and
+    the laser hit 10.6 mm below it."""
+    vertical, other_wall, heads_wall = ((429, 200), (429, 359)), ((200, 377), (414, 290)), ((414, 290), (560, 316))
+    found = find_cross(_lines([vertical, other_wall, heads_wall]))
+    crossing_y = 290 + (429 - 414) * 26 / 146
+    assert found is not None and np.linalg.norm(found - [429, crossing_y]) < 1.5, found
+    # seed 5's screw_17 (on the other wall, same corner): the bend 11 px past the crossing, the line's
+    # long part beyond it the strongest; produced back, it met the vertical line 5 px high
+    upper, lower = ((428, 200), (428, 283)), ((428, 293), (428, 359))
+    found = find_cross(_lines([upper, lower, ((300, 335), (439, 290)), ((439, 290), (639, 333))]))
+    assert found is not None and np.linalg.norm(found - [428, 290 + 11 * 45 / 139]) < 1.5, found
+    # the cross on the other wall, the bend 40 px past it: found where it is
+    found = find_cross(_lines([vertical, ((330, 322), (469, 290)), ((469, 290), (639, 330))]))
+    assert found is not None and np.linalg.norm(found - [429, 322 - 99 * 32 / 139]) < 1.5, found
+
+
 def test_a_dark_heads_centre_is_found_to_a_fraction_of_a_pixel_from_a_rough_guess():
     rng = np.random.default_rng(0)
     v, u = np.mgrid[0:60, 0:60]

@@ -30,7 +30,7 @@ def laser_pixels(rgb: np.ndarray, min_excess: int = 60) -> np.ndarray:
 
 def find_cross(rgb: np.ndarray, min_excess: int = 60, min_pixels: int = 40, band_px: float = 2.5,
                min_angle_deg: float = 45.0, local_px: float = 40.0, reach_px: float = 8.0,
-               candidates: int = 6) -> np.ndarray | None:
+               candidates: int = 6, min_beyond: int = 3) -> np.ndarray | None:
     """(u, v) of the cross in ``rgb`` (h, w, 3 uint8), or None when its two lines are not both there.
     The lines are fitted within ``local_px`` of the Hough lines' crossing: at an inside corner a
     line bends onto the other wall, and its far part would pull the fit. Both fitted lines must
@@ -49,19 +49,23 @@ def find_cross(rgb: np.ndarray, min_excess: int = 60, min_pixels: int = 40, band
     for first in lines[:candidates]:
         apart = np.abs(((lines[:, 1] - first[1]) + np.pi / 2) % np.pi - np.pi / 2) >= np.radians(min_angle_deg)
         for second in lines[np.flatnonzero(apart)[:candidates]]:
-            found = _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px)
+            found = _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px, min_beyond)
             if found is not None:
                 return found
     return None
 
 
-def _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px) -> np.ndarray | None:
+def _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px, min_beyond) -> np.ndarray | None:
     normals = np.array([[np.cos(t), np.sin(t)] for t in (first[1], second[1])])
     rough = np.linalg.solve(normals, np.array([first[0], second[0]]))
     local = np.hypot(xs - rough[0], ys - rough[1]) <= local_px
+    off = [np.abs(xs * np.cos(t) + ys * np.sin(t) - r) for r, t in (first, second)]
     fits = []
-    for rho, theta in (first, second):
-        near = local & (np.abs(xs * np.cos(theta) + ys * np.sin(theta) - rho) <= band_px)
+    for k, (rho, theta) in enumerate((first, second)):
+        # a line's own pixels: not those on the other line (seed 5, a cross by an inside corner: the
+        # horizontal line's part on the other wall, ending 15 px short, reached the crossing only
+        # through the vertical line's pixels in its band, and the servo aimed 10 mm high)
+        near = local & (off[k] <= band_px) & (off[1 - k] > band_px + 1.5)
         if near.sum() < max(min_pixels // 4, 5):
             return None
         pts = np.column_stack([xs[near], ys[near]]).astype(np.float32)
@@ -71,12 +75,18 @@ def _crossing(first, second, xs, ys, min_pixels, band_px, local_px, reach_px) ->
         # a line, along the Hough line: not the other line's few pixels inside this one's band
         if abs(d @ [np.cos(theta), np.sin(theta)]) > np.sin(np.radians(10)) or np.ptp(along) < 2 * reach_px:
             return None
-        fits.append((np.array([x0, y0], float), d, pts))
-    (p1, d1, pts1), (p2, d2, pts2) = fits
-    a = np.linalg.solve(np.column_stack([d1, -d2]), p2 - p1)
-    cross = p1 + a[0] * d1
-    if min(np.hypot(*(pts - cross).T).min() for pts in (pts1, pts2)) > reach_px:
+        fits.append((pts, np.array([x0, y0], float), d))
+    (pts1, p1, d1), (pts2, p2, d2) = fits
+    cross = p1 + np.linalg.solve(np.column_stack([d1, -d2]), p2 - p1)[0] * d1
+    if max(np.hypot(*(pts - cross).T).min() for pts in (pts1, pts2)) > reach_px:  # both lines reach it
         return None
+    # and each goes on past the other: by an inside corner one line's part on the other wall ends at
+    # the bend, a few px from the other line; produced, it meets it off the cross (seed 5's
+    # screw_17: 4.6 mm)
+    for (pts, _, _), (_, q, e) in ((fits[0], fits[1]), (fits[1], fits[0])):
+        side = (pts - q) @ np.array([-e[1], e[0]])
+        if min((side < 0).sum(), (side > 0).sum()) < min_beyond:
+            return None
     return cross
 
 
