@@ -7,17 +7,22 @@ frames of the mockup's corner from 0.5 m, floor to top edge, 2 mm spacing) and a
 moved by a known transform (1.5 degrees about a random axis through its centre and 27 mm,
 ``--trials`` draws) and registered back; errors against the truth (rotation, and translation at the
 local model's centre), time per registration on this machine (the site model's preparation, done
-once per run, timed apart). Twice: with the Kinect's multipath (as the sim produces it: the
-mockup's concave corner comes out 1-4 cm too far) and without it (noise and calibration only),
-which separates what registration can fix from what the site model itself gets wrong.
+once per run, timed apart). Three cases: with the Kinect's multipath (as the sim produces it: the
+mockup's concave corner comes out 1-4 cm too far); without it (noise and the cameras' calibration
+errors); and ``calibrated`` (both cameras' intrinsics exact, no multipath: noise and density only),
+which separates what registration can fix from what the clouds themselves get wrong: a method's
+own bias (plain ICP's, from the density difference) shows only there.
 
-Writes ``bench/results/registration.json``.
+Writes ``bench/results/registration.json`` (``--cases`` re-runs some, keeping the others' rows;
+each case records the load average it ran under).
 
-    .venv/bin/python bench/registration.py [--trials N] [--seed S]
+    .venv/bin/python bench/registration.py [--trials N] [--seed S] [--cases calibrated,...]
 """
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -94,11 +99,17 @@ def available() -> list[str]:
     return out
 
 
-def run(trials: int, seed: int) -> dict:
+# (name, Kinect multipath, exact intrinsics): the sim's sensors; without the multipath; and with neither
+# that nor the cameras' calibration errors, where what is left of an error is the method's own
+CASES = {"with_multipath": (True, False), "without_multipath": (False, False), "calibrated": (False, True)}
+
+
+def run(trials: int, seed: int, cases: list[str]) -> dict:
     methods = available()
     out = {}
-    for multipath in (True, False):
-        dense, sites = cross_source_pair(seed, multipath=multipath)
+    for name in cases:
+        multipath, calibrated = CASES[name]
+        dense, sites = cross_source_pair(seed, multipath=multipath, calibrated=calibrated)
         centre = dense.mean(axis=0)
         rng = np.random.default_rng(seed + 1)
         moves = [perturbation(1.5, 0.027, centre, rng) for _ in range(trials)]
@@ -122,7 +133,7 @@ def run(trials: int, seed: int) -> dict:
                 rows[m] = {"rotation_deg_median": float(np.median(rot)), "translation_mm_median": float(np.median(trans)),
                            "rotation_deg_max": float(np.max(rot)), "translation_mm_max": float(np.max(trans)),
                            "seconds_median": float(np.median(secs)), "target_preparation_s": prep_s}
-                print(f"multipath={multipath} {ratio}:1 {m:10s} {rows[m]['rotation_deg_median']:.3f} deg "
+                print(f"{name} {ratio}:1 {m:10s} {rows[m]['rotation_deg_median']:.3f} deg "
                       f"{rows[m]['translation_mm_median']:6.1f} mm  {rows[m]['seconds_median']:.2f} s", flush=True)
             for m in methods:
                 rows[m]["translation_vs_icp"] = rows[m]["translation_mm_median"] / rows["icp"]["translation_mm_median"]
@@ -130,8 +141,9 @@ def run(trials: int, seed: int) -> dict:
                 rows[m]["rotation_vs_plain_icp"] = rows[m]["rotation_deg_median"] / plain["rotation_deg_median"]
                 rows[m]["translation_vs_plain_icp"] = rows[m]["translation_mm_median"] / plain["translation_mm_median"]
                 rows[m]["time_vs_icp"] = rows[m]["seconds_median"] / rows["icp"]["seconds_median"]
-            case[f"{ratio}:1"] = {"site_points": len(site), "dense_points": len(dense), "methods": rows}
-        out["with_multipath" if multipath else "without_multipath"] = case
+            case[f"{ratio}:1"] = {"site_points": len(site), "dense_points": len(dense), "methods": rows,
+                                  "load_average": os.getloadavg()[0]}  # seconds from a busy machine say so
+        out[name] = case
     return out
 
 
@@ -139,9 +151,19 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trials", type=int, default=3)
     ap.add_argument("--seed", type=int, default=7)
+    ap.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     args = ap.parse_args()
+    cases = args.cases.split(",")
+    unknown = [c for c in cases if c not in CASES]
+    if unknown:
+        ap.error(f"unknown case(s) {', '.join(unknown)}; known: {', '.join(CASES)}")
+    results = run(args.trials, args.seed, cases)
+    previous = REPO / "bench" / "results" / "registration.json"
+    if set(cases) != set(CASES) and previous.exists():  # a subset re-run: the other cases as they were
+        kept = json.loads(previous.read_text()).get("cases", {})
+        results = {name: results[name] if name in results else kept[name] for name in CASES if name in results or name in kept}
     write_result("registration", {"trials": args.trials, "seed": args.seed, "perturbation": "1.5 deg, 27 mm",
-                                  "cases": run(args.trials, args.seed)})
+                                  "cases": results})
 
 
 if __name__ == "__main__":

@@ -24,7 +24,8 @@ nodes:
     component: components.arm.controller:ArmController
     config: {search_iterations: 200}
     inputs: {goal: [explorer/goal, nbv/goal, scanner/goal], joint_states: sim/joint_states,
-             map_info: mapper/info, map_updates: mapper/updates}
+             map_info: mapper/info, map_updates: mapper/updates,
+             fine_info: mapper/fine_info, fine_updates: mapper/fine_updates}
   - name: mapper
     component: components.mapping.node:Mapper
     config: {dense_from_stage: scan, resolution_m: 0.1, carve_margin_m: 0.1, fine: {box: *target, resolution_m: 0.04}}
@@ -54,7 +55,8 @@ nodes:
     config: {standoff_m: 0.8, speed_scale: 1.0, max_views: 6, gap_rounds: 1, max_gap_views: 2}
     inputs: {stage: sequencer/stage, patches: segmenter/patches, dense: mapper/dense, result: arm/result,
              captures: sim/captures,
-             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats}
+             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats,
+             fine_info: mapper/fine_info, fine_updates: mapper/fine_updates}
   - name: geometry
     component: components.geometry.node:GeometryDetector
     config: {threshold_mm: 10.0, expected_angle_deg: 90.0}

@@ -35,7 +35,8 @@ nodes:
     component: components.arm.controller:ArmController
     inputs: {goal: [explorer/goal, nbv/goal, scanner/goal, screw_check/goal, close_scanner/goal, highlight/goal],
              joint_states: sim/joint_states,
-             map_info: mapper/info, map_updates: mapper/updates}
+             map_info: mapper/info, map_updates: mapper/updates,
+             fine_info: mapper/fine_info, fine_updates: mapper/fine_updates}
   - name: mapper
     component: components.mapping.node:Mapper
     config: {dense_from_stage: scan, carve_margin_m: 0.08, fine: {box: *target, resolution_m: 0.02}}
@@ -66,7 +67,8 @@ nodes:
     config: {speed_scale: 1.0}
     inputs: {stage: sequencer/stage, patches: segmenter/patches, dense: mapper/dense, result: arm/result,
              captures: sim/captures,
-             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats}
+             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats,
+             fine_info: mapper/fine_info, fine_updates: mapper/fine_updates}
   - name: geometry
     component: components.geometry.node:GeometryDetector
     config: {threshold_mm: 10.0, expected_angle_deg: 90.0}
@@ -83,7 +85,8 @@ nodes:
     component: components.scanning.node:CloseScanner
     config: {speed_scale: 1.0}
     inputs: {stage: sequencer/stage, patches: segmenter/patches, result: arm/result, captures: sim/captures,
-             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats}
+             map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats,
+             fine_info: mapper/fine_info, fine_updates: mapper/fine_updates}
   - name: anomalies
     component: components.anomalies.node:AnomalyDetector
     inputs: {capture: sim/captures, stage: sequencer/stage, patches: segmenter/patches}

@@ -431,6 +431,83 @@ def test_map_collision_occupied_unknown_and_where_the_robot_already_is():
     assert mc.blocked(beyond, avoid_unknown=False) is None  # scanning: the unknown does not block
 
 
+def _mapped_corner(lo, hi, resolution):
+    """A grid as the mapper holds an inside corner (wall_a's face at y = 1.6, wall_b's at
+    x = 3.595, the floor): every voxel a solid (grown by 5 mm of noise) reaches is occupied, the
+    rest free."""
+    from components.mapping.grid import GridSpec, OccupancyGrid
+    solids = [((2.1, 1.6, 0.0), (3.7, 1.7, 1.98)), ((3.595, 0.855, 0.0), (3.7, 1.7, 1.98)),
+              ((-1.0, -1.5, -0.05), (6.8, 3.3, 0.0))]
+    grid = OccupancyGrid(GridSpec.from_bounds(lo, hi, resolution))
+    centres = grid.spec.centers(np.arange(grid.spec.size))
+    occupied = np.zeros(grid.spec.size, bool)
+    for low, high in solids:
+        occupied |= np.all((centres - resolution / 2 < np.array(high) + 0.005)
+                           & (centres + resolution / 2 > np.array(low) - 0.005), axis=1)
+    grid.set_values(np.arange(grid.spec.size),
+                    np.where(occupied, grid.model.clamp_max, grid.model.clamp_min).astype(np.float32))
+    return grid
+
+
+def _collision(coarse, fine=None):
+    from components.arm.kinematics import Kinematics
+    from components.arm.map_collision import MapCollision
+    from components.mapping.replica import info_of
+    mc = MapCollision(Kinematics())
+    mc.on_info(info_of("coarse", coarse))
+    mc.coarse.replica.grid.set_values(np.arange(coarse.spec.size), coarse.log_odds)
+    if fine is not None:
+        mc.on_fine_info(info_of("fine", fine))
+        mc.fine.replica.grid.set_values(np.arange(fine.spec.size), fine.log_odds)
+        mc.fine.replica.grid.known[:] = fine.known
+    return mc
+
+
+def test_the_fine_map_lets_the_laser_reach_a_screw_two_centimetres_from_an_inside_corner():
+    """Seed 5's loose screw_21: 2 cm from the inside corner, 15 cm up. In the coarse grid's 5 cm
+    voxels, with the arm's margin and a goal's clearance, no view of the screw checker's is free;
+    with the fine grid (2 cm) judging the kit and wrist where it knows the voxels, the wide yaws
+    are. Where the fine grid has not seen, and for the rest of the body, the coarse one decides."""
+    from components.planning.reach import Reachability
+    from components.planning.stage import look_at, oblique_eye
+    from components.screws.checker import ScrewChecker
+    from runtime.mission import load_mission
+
+    coarse = _mapped_corner((-1.0, -1.5, 0.0), (6.8, 3.3, 2.9), 0.05)
+    fine = _mapped_corner((1.9, 0.7, 0.0), (3.8, 1.8, 2.1), 0.02)
+    site = load_mission("missions/inspect.yaml").site
+    screw, normal, along = np.array([3.595, 1.58, 0.15]), np.array([-1.0, 0, 0]), np.array([0, -1.0, 0])
+    options = [(0.25, 0.0, 0.0)] + ScrewChecker.Config().alternatives
+
+    def reachable(mc):
+        reach = Reachability(site, np.random.default_rng(0), mc)
+        out = {}
+        for standoff, yaw, pitch in options:
+            eye = oblique_eye(screw, normal, along, standoff, yaw, pitch)
+            q = reach.solve("lrf_0", eye, look_at(eye, screw), free_roll=True)
+            if q is not None:
+                out[(standoff, yaw, pitch)] = q
+        return out
+
+    assert reachable(_collision(coarse)) == {}
+    with_fine = reachable(_collision(coarse, fine))
+    assert with_fine and all(yaw >= 40 for _, yaw, _ in with_fine)  # turned away from wall_a, not square on
+    q = next(iter(with_fine.values()))
+    # the fine grid blind there: the coarse one's call again
+    blind = _mapped_corner((1.9, 0.7, 0.0), (3.8, 1.8, 2.1), 0.02)
+    blind.known[:] = False
+    mc = _collision(coarse, blind)
+    assert mc.blocked(q, avoid_unknown=False) is not None or mc.too_close(q, np.zeros(0, np.int64)) is not None
+    # the fine grid judges the forearm, wrist and kit only: a coarse voxel on the upper arm still blocks
+    mc = _collision(coarse, fine)
+    assert mc.blocked(q, avoid_unknown=False) is None and mc.too_close(q, np.zeros(0, np.int64)) is None
+    upper_arm = mc.body.points(q)[mc.body.part(("link_2_0",))]
+    cell = mc.replica.spec.flat_of_points(upper_arm[len(upper_arm) // 2][None])
+    mc.replica.grid.set_values(cell, np.array([mc.replica.grid.model.clamp_max], np.float32))
+    hit = mc.blocked(q, avoid_unknown=False)
+    assert hit is not None and "occupied voxel" in hit.reason
+
+
 def _corner_patches() -> list[Patch]:
     """An inside corner: wall_a in the plane y = 1 (x 2..3.5), wall_b in x = 3.5 coming towards
     the robot (y 0.2..1), both 2 m high; the robot is at y < 1, x < 3.5."""

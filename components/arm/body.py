@@ -62,6 +62,7 @@ class RobotBody:
             self.local.append((i, pts))
         self.names = [self.geom.geometryObjects[i].name for i, _ in self.local]
         self.count = sum(len(p) for _, p in self.local)
+        self._parts: dict[tuple[str, ...], np.ndarray] = {}
 
     def points(self, q: np.ndarray) -> np.ndarray:
         """(n, 3) world points of the body at configuration ``q``."""
@@ -71,6 +72,13 @@ class RobotBody:
             M = self.gdata.oMg[i]
             out.append(pts @ M.rotation.T + M.translation)
         return np.vstack(out)
+
+    def part(self, names: tuple[str, ...]) -> np.ndarray:
+        """Which of ``points()``'s rows belong to the named solids (a boolean mask, cached)."""
+        key = tuple(names)
+        if key not in self._parts:
+            self._parts[key] = np.concatenate([np.full(len(p), n in key) for n, (_, p) in zip(self.names, self.local)])
+        return self._parts[key]
 
     def points_along(self, path: np.ndarray) -> np.ndarray:
         """All body points of every configuration of a path (k, 7)."""

@@ -55,8 +55,10 @@ class ArmController(Node):
         search_iterations: int = Field(2500, ge=0, description="RRT-Connect's budget when no simple route is free")
         explore_search_iterations: int = Field(150, ge=0, description="... while exploring (avoid_unknown)")
 
-    inputs = {"goal": MoveGoal, "joint_states": JointState, "map_info": MapInfo, "map_updates": PointCloud}
-    optional_inputs = frozenset({"map_info", "map_updates"})
+    inputs = {"goal": MoveGoal, "joint_states": JointState, "map_info": MapInfo, "map_updates": PointCloud,
+              "fine_info": MapInfo, "fine_updates": PointCloud}
+    # the fine grid of the target volume (optional): the kit's collisions near a surface at 2 cm
+    optional_inputs = frozenset({"map_info", "map_updates", "fine_info", "fine_updates"})
     # planning takes a while: act on the newest joint reading, not on a backlog (free-running runs)
     input_queues = {"joint_states": "latest"}
     outputs = {"trajectory": JointTrajectory, "result": MoveResult}
@@ -75,6 +77,12 @@ class ArmController(Node):
 
     def on_map_updates(self, msg: PointCloud) -> None:
         self.map.on_update(msg)
+
+    def on_fine_info(self, msg: MapInfo) -> None:
+        self.map.on_fine_info(msg)
+
+    def on_fine_updates(self, msg: PointCloud) -> None:
+        self.map.on_fine_update(msg)
 
     def on_joint_states(self, msg: JointState) -> None:
         self.q = np.array(msg.position)
@@ -254,7 +262,7 @@ class ArmController(Node):
         if approach is not None:
             yield ([q_from, backed] if backed is not None else [q_from]) + [approach, q_goal]
 
-    def _search(self, q_from: np.ndarray, q_goal: np.ndarray, avoid_unknown: bool, here: np.ndarray):
+    def _search(self, q_from: np.ndarray, q_goal: np.ndarray, avoid_unknown: bool, here):
         """RRT-Connect; while exploring (the unknown is an obstacle, little room to search in) with
         a small budget, enough to find the way out of a tight spot."""
         def valid(q: np.ndarray) -> bool:

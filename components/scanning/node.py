@@ -20,6 +20,7 @@ from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
 from components.arm.map_collision import MapCollision
+from components.mapping.replica import MapReplica
 from components.planning.reach import Reachability
 from components.planning.stage import StageConfig, StagePlanner, ViewChoice
 from components.planning.tour import order
@@ -68,13 +69,17 @@ class Scanner(StagePlanner):
         aim_max_views: int = Field(4, ge=1, description="... at most this many views for one tile")
         aim_ik_tries: int = Field(32, ge=1, description="... reachability checks for one tile")
 
-    inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud}
+    inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud, "fine_info": MapInfo,
+              "fine_updates": PointCloud}
     outputs = {**StagePlanner.outputs, "plan": ViewPlan}
-    optional_inputs = StagePlanner.optional_inputs | {"dense"}  # unwired: no gap rounds
+    # unwired dense: no gap rounds; unwired fine grid: reachability on the coarse one alone (the arm
+    # controller judges its kit by the fine one where wired: so should the views it is asked for)
+    optional_inputs = StagePlanner.optional_inputs | {"dense", "fine_info", "fine_updates"}
 
     def stage_setup(self) -> None:
         self.patches: SurfacePatches | None = None
         self.reach = Reachability(self.mission.site, self.rng)  # with the map once it arrives
+        self.fine: MapReplica | None = None
         self.plan: list[ViewChoice] = []
         self.record: list[View] = []
         self.lengths = (0.0, 0.0)
@@ -98,6 +103,21 @@ class Scanner(StagePlanner):
             collide.on_info(info)
             collide.replica = self.replica  # the planner's own replica, kept current by the base class
             self.reach = Reachability(self.mission.site, self.rng, collide)
+            self._attach_fine()
+
+    def on_fine_info(self, info: MapInfo) -> None:
+        self.fine = MapReplica(info)
+        self._attach_fine()
+
+    def on_fine_updates(self, cloud: PointCloud) -> None:
+        if self.fine is not None:
+            self.fine.apply(cloud)
+
+    def _attach_fine(self) -> None:
+        collide = self.reach.map
+        if collide is not None and self.fine is not None:
+            collide.on_fine_info(self.fine.info)
+            collide.fine.replica = self.fine  # shared: kept current here
 
     def begin(self) -> ViewChoice | None:
         if self.patches is None or not self.patches.chosen:

@@ -42,8 +42,9 @@ def spaced(points: np.ndarray, spacing_m: float) -> np.ndarray:
 
 
 def local_model(scene, caster: Raycaster, rng: np.random.Generator, views=CORNER_VIEWS, standoff_m: float = 0.5,
-                scale: float = 0.5, dense_m: float = 0.002) -> np.ndarray:
-    unit = CameraUnit.build(D415.scaled(scale), rng, D415.width)
+                scale: float = 0.5, dense_m: float = 0.002, calibrated: bool = False) -> np.ndarray:
+    """``calibrated``: a camera whose factory calibration is exact (published = true intrinsics)."""
+    unit = CameraUnit.build(D415.scaled(scale), None if calibrated else rng, D415.width)
     chunks = []
     for face_id, s, t in views:
         face = scene.face(face_id)
@@ -56,8 +57,8 @@ def local_model(scene, caster: Raycaster, rng: np.random.Generator, views=CORNER
 
 
 def site_model(scene, caster: Raycaster, rng: np.random.Generator, spacing_m: float, eyes=TRACK_EYES,
-               target=(2.9, 1.3, 0.9), multipath: bool = True) -> np.ndarray:
-    unit = CameraUnit.build(KINECT, rng)
+               target=(2.9, 1.3, 0.9), multipath: bool = True, calibrated: bool = False) -> np.ndarray:
+    unit = CameraUnit.build(KINECT, None if calibrated else rng)
     chunks = []
     for e in eyes:
         eye = np.array(e, float)
@@ -68,13 +69,14 @@ def site_model(scene, caster: Raycaster, rng: np.random.Generator, spacing_m: fl
 
 
 def cross_source_pair(seed: int = 7, ratios=(10, 100), dense_m: float = 0.002, obstacles: int = 0,
-                      multipath: bool = True):
-    """(dense local model, {ratio: sparse site model}) of one scene, in the true world frame."""
+                      multipath: bool = True, calibrated: bool = False):
+    """(dense local model, {ratio: sparse site model}) of one scene, in the true world frame;
+    ``calibrated``: both cameras' intrinsics exact (what is left is noise and density)."""
     scene = generate(SceneSpec(room={"obstacles": obstacles}), seed)
     caster = Raycaster(scene.meshes)
     rng = np.random.default_rng(seed)
-    dense = local_model(scene, caster, rng, dense_m=dense_m)
-    full = site_model(scene, caster, rng, spacing_m=dense_m, multipath=multipath)
+    dense = local_model(scene, caster, rng, dense_m=dense_m, calibrated=calibrated)
+    full = site_model(scene, caster, rng, spacing_m=dense_m, multipath=multipath, calibrated=calibrated)
     return dense, {r: spaced(full, dense_m * np.sqrt(r)) for r in ratios}
 
 
