@@ -222,8 +222,9 @@ class Children:
             return True
         if c.proc is None:
             return False
-        if c.proc.poll() is not None:
-            return c.spec.restart.policy == "on-failure" and c.restarts < c.spec.restart.max_restarts
+        restarts_left = c.spec.restart.policy == "on-failure" and c.restarts < c.spec.restart.max_restarts
+        if c.proc.poll() is not None or c.state == "failed":  # exited, or said it failed and is exiting
+            return restarts_left  # (a loaded machine takes seconds to tear a failed node's session down)
         return c.incarnation > 0 and not c.ready
 
     # --- keeping them alive ----------------------------------------------------------------

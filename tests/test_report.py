@@ -146,9 +146,10 @@ def test_the_evaluator_counts_a_screw_in_view_only_inside_the_lens_field_and_at_
 
 
 def test_a_screw_the_detector_found_is_judged_even_if_no_frame_had_it_clear_of_the_border(truth_file):
-    """``table.screws_expected``: a head some frame had in sight is judged; so is one only ever at
-    the frames' borders that the detector found anyway (seed 5's loose screw_21: found, flagged,
-    and left out of the loose row); one in an image but never in sight, and not found, is hidden;
+    """``table.screws_expected``: a head some frame had in sight is judged; so is one on an
+    inspected face only ever at the frames' borders that the detector found anyway (seed 5's loose
+    screw_21: found, flagged, and left out of the loose row), not one on a face the run did not
+    inspect; one in an image but never in sight, and not found, is hidden;
     one in no image and not found is not judged by the found row (the evaluator lists it apart,
     "on the inspected faces, in no detector frame")."""
     from components.evaluate.table import screws_expected
@@ -162,11 +163,14 @@ def test_a_screw_the_detector_found_is_judged_even_if_no_frame_had_it_clear_of_t
     border_found = truth.screws[2]  # in no frame clear of its border, but found
     report = truth.model_copy(update={"screws": [truth.screws[0], border_found.model_copy(
         update={"position_m": tuple(np.add(border_found.position_m, [0.0, 0.0, 0.004]))})]})
-    seen, hidden = screws_expected(truth, report, sight, view, match_m=0.02)
+    inspected = {border_found.surface}
+    seen, hidden = screws_expected(truth, report, sight, view, 0.02, inspected)
     assert seen == {ids[0], ids[2]} and hidden == [ids[1]]
     far = report.model_copy(update={"screws": [truth.screws[0], border_found.model_copy(
         update={"position_m": tuple(np.add(border_found.position_m, [0.0, 0.0, 0.05]))})]})
-    assert screws_expected(truth, far, sight, view, match_m=0.02)[0] == {ids[0]}
+    assert screws_expected(truth, far, sight, view, 0.02, inspected)[0] == {ids[0]}
+    # on a face the run did not inspect (a one-wall sweep's neighbour): judged only when in sight
+    assert screws_expected(truth, report, sight, view, 0.02, {"elsewhere"})[0] == {ids[0]}
 
 
 def test_the_surface_offset_removed_from_a_crack_mask_is_the_one_shift_that_lays_it_on_the_truth():

@@ -324,6 +324,17 @@ def test_a_node_that_just_died_with_restarts_left_is_coming_back_until_the_super
     assert kids.coming_back("n")  # noted, backing off
     c.restart_at = None
     assert not kids.coming_back("n")  # gone for good
+    # said it failed, its process still tearing its session down (seconds on a loaded machine: the
+    # clock ran a 2 s mission to its end in that gap, and the restarted node never took part)
+    alive = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        c.proc, c.state, c.restarts = alive, "failed", 0
+        assert kids.alive("n") is None and kids.coming_back("n")
+        c.state = "running"
+        assert not kids.coming_back("n")  # running, ready: not coming back, it is here
+    finally:
+        alive.kill()
+        alive.wait()
 
 
 def test_corrupt_and_missing_recordings_are_reported(tmp_path):

@@ -82,14 +82,15 @@ def geometry_rows(report: InspectionReport, truth: InspectionReport, t: Targets)
 
 
 def screws_expected(truth: InspectionReport, report: InspectionReport, sight: np.ndarray, view: np.ndarray,
-                    match_m: float) -> tuple[set[str], list[str]]:
+                    match_m: float, faces: set[str]) -> tuple[set[str], list[str]]:
     """(the true screws a run is judged on, those in some image but never in sight): every head some
     frame had in sight (``sight``: frames per screw, from ``visibility.screw_sightlines``), and every
-    head the detector found, whatever the frames' border rule says (seed 5's loose screw_21, 2 cm
-    from the inside corner, found and flagged at the frames' borders, went unjudged)."""
+    head on an inspected face (``faces``) the detector found, whatever the frames' border rule says
+    (seed 5's loose screw_21, 2 cm from the inside corner, found and flagged at the frames' borders,
+    went unjudged). A neighbour wall's head found at a one-wall sweep's borders is not its task."""
     found = np.array([s.position_m for s in report.screws]).reshape(-1, 3)
-    caught = {s.id for s in truth.screws
-              if len(found) and np.linalg.norm(found - np.asarray(s.position_m), axis=1).min() < match_m}
+    caught = {s.id for s in truth.screws if s.surface in faces
+              and len(found) and np.linalg.norm(found - np.asarray(s.position_m), axis=1).min() < match_m}
     seen = {s.id for s, n in zip(truth.screws, sight) if n} | caught
     return seen, [s.id for s, n, v in zip(truth.screws, sight, view) if v and not n and s.id not in caught]
 
@@ -208,7 +209,8 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
         judged = screw_detections(run_dir)
         frames = detector_frames(run_dir, judged[1].header.stamp_ns if judged else None) or None
         sight, view = screw_sightlines(run_dir, truth, frames)
-        seen, hidden = screws_expected(truth, report, sight, view, t.screw_match_m)
+        faces = _inspected_faces(report, truth)
+        seen, hidden = screws_expected(truth, report, sight, view, t.screw_match_m, faces)
     if seen or report.screws:
         rows += screw_rows(report, truth, t, seen)
         # in some frame's image but in none both in sight and large enough: the planner's to look
@@ -219,7 +221,6 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
         # on a face the run inspected, yet in no frame (clear of its border) and not found: the found /
         # states rows judge only what some frame saw, so a strip no view took passed unnoticed (seed 5,
         # the three screws 2 cm from the inside corner, only ever at the frames' borders)
-        faces = _inspected_faces(report, truth)
         if faces:
             missed = [s.id for s in truth.screws if s.surface in faces and s.id not in seen and s.id not in hidden]
             rows.append(Row("screws", "on the inspected faces, in no detector frame, not found", "0", str(len(missed)),
