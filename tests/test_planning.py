@@ -501,6 +501,17 @@ def test_the_fine_map_lets_the_laser_reach_a_screw_two_centimetres_from_an_insid
     # the fine grid judges the forearm, wrist and kit only: a coarse voxel on the upper arm still blocks
     mc = _collision(coarse, fine)
     assert mc.blocked(q, avoid_unknown=False) is None and mc.too_close(q, np.zeros(0, np.int64)) is None
+    # what the coarse grid excuses (its 5 cm voxels around where the arm is now) stays excused on the
+    # fine grid: with the fine grid's 2 cm alone, seed 3's arm by wall_b's free end found every way
+    # out blocked and the explorer gave up
+    from components.arm.map_collision import Excused
+    kit = mc.fine.body.points(q)[mc.fine.body.part(("kit_plate_0",))][0]
+    trap = _collision(coarse, fine)
+    cell = trap.fine.replica.spec.flat_of_points(kit[None])
+    trap.fine.replica.grid.set_values(cell, np.array([trap.fine.replica.grid.model.clamp_max], np.float32))
+    assert trap.blocked(q, avoid_unknown=False) is not None
+    around = np.sort(trap.replica.spec.flat_of_points(kit[None]))
+    assert trap.blocked(q, avoid_unknown=False, here=Excused(coarse=around)) is None
     upper_arm = mc.body.points(q)[mc.body.part(("link_2_0",))]
     cell = mc.replica.spec.flat_of_points(upper_arm[len(upper_arm) // 2][None])
     mc.replica.grid.set_values(cell, np.array([mc.replica.grid.model.clamp_max], np.float32))

@@ -170,6 +170,13 @@ class MapCollision:
             fflat, finside, fstate = f.states(fpts)
             fbad = fstate == OCCUPIED  # unknown or outside the fine box: the coarse grid's call
             fbad[finside] &= _not_in(fflat[finside], here.fine)
+            if fbad.any() and len(here.coarse):
+                # what the coarse grid excuses (its voxels around the body where it is now, 5 cm each)
+                # stays excused: with the fine grid's 2 cm alone, seed 3's arm, its kit by wall_b's
+                # free end, found every way out blocked within 0.2 s and the explorer gave up
+                idx = np.flatnonzero(fbad)
+                cflat, cinside, _ = c.states(fpts[idx])
+                fbad[idx[cinside & ~_not_in(cflat, here.coarse)]] = False
             found.append((fpts[fbad], fstate[fbad], np.zeros(int(fbad.sum()), bool)))
         return found
 
