@@ -279,6 +279,8 @@ class AnomalyDetections(Message):
     frames: int = Field(0, ge=0)
     rule: str = Field("", description="the area rule used (see components.anomalies.edges)")
     decision: str = Field("fused", description="fused (Dempster-Shafer) or 2d (the vote alone)")
+    registered: bool = Field(False, description="the registrar's: masks and centroids moved by the robot's "
+                             "self-calibration (the detector's own are through the believed poses)")
 
     @property
     def accepted(self) -> list[AnomalyDetection]:
@@ -290,6 +292,15 @@ class AnomalyDetections(Message):
 
     def seen(self, k: int):
         return _png(self.seen_png[k]) > 0
+
+
+def mask_png(image) -> bytes:
+    """A label (uint16) or seen (uint8) mask as the PNG bytes ``AnomalyDetections`` carries."""
+    import cv2
+
+    ok, data = cv2.imencode(".png", image)
+    assert ok, "PNG encoding of a label mask cannot fail"
+    return data.tobytes()
 
 
 def _png(data: bytes):

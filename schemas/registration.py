@@ -53,6 +53,29 @@ class SiteRegistration(_Strict):
     applied: Matrix4
 
 
+class OriginEstimate(_Strict):
+    """One URDF joint origin's error as the self-calibration estimated it (see ``components.robot.origins``)."""
+
+    joint: str
+    translation_mm: Vec3 = Field(description="added to the origin's xyz, in the parent's frame")
+    rotation_deg: Vec3 = Field(description="a rotation vector, after the origin's rpy, in the joint's frame")
+
+
+class RobotCalibration(_Strict):
+    """The robot's self-calibration from the screw heads it saw from several postures
+    (``components.registration.calibration``): the joint-origin errors of one sensor's chain."""
+
+    frame: str = Field(description="the sensor frame whose chain was estimated")
+    screws: int = Field(0, ge=0, description="screws seen from two captures or more")
+    sightings: int = Field(0, ge=0, description="their sightings used")
+    rejected: int = Field(0, ge=0, description="sightings dropped as outliers")
+    residual_before_mm: float = Field(0.0, ge=0, description="rms across-ray disagreement of a screw's sightings, believed poses")
+    residual_after_mm: float = Field(0.0, ge=0, description="... with the estimated errors")
+    correction_median_mm: float = Field(0.0, ge=0, description="how far the calibration moves the frames' wall points")
+    correction_max_mm: float = Field(0.0, ge=0)
+    origins: list[OriginEstimate] = Field(default_factory=list)
+
+
 class RegistrationReport(Message):
     schema_name = "qam.RegistrationReport"
     frames: list[FrameCorrection] = Field(default_factory=list)
@@ -60,6 +83,7 @@ class RegistrationReport(Message):
     local_points: int = Field(0, ge=0, description="points in the fused local model")
     site_points: int = Field(0, ge=0, description="points in the stage-1 site model")
     lock: Literal["robot", "site"] = Field("robot", description="which frame the defects are locked to")
+    calibration: RobotCalibration | None = None
 
 
 class Defect(_Strict):
@@ -83,6 +107,8 @@ class DefectMap(Message):
     schema_name = "qam.DefectMap"
     defects: list[Defect] = Field(default_factory=list)
     lock: Literal["robot", "site"] = "robot"
+    calibration: RobotCalibration | None = Field(None, description="the poses the positions are in: the robot "
+                                                 "model with these errors (a node aiming at a defect uses it too)")
 
     def of_kind(self, *kinds: str) -> list[Defect]:
         return [d for d in self.defects if d.kind in kinds]

@@ -621,3 +621,44 @@ def test_a_view_failing_for_good_stays_set_aside_when_the_explorer_comes_back():
     explorer.view_failed(ride, MoveResult(goal_id="g", status="in_collision", failed_at="goal", lasting=True,
                                           detail="goal posture collides with the map: outside the site's bounds"))
     assert explorer.travel(far, dist=5.0) is None and explorer.travel(np.array([3.0, 0.5, 1.0]), dist=5.0) is not None
+
+
+def test_the_close_scan_sees_some_tiles_again_rolled_and_takes_them_as_planned_or_not_at_all():
+    """For the registrar's self-calibration: per patch two tiles of its middle row, away from its
+    ends, each followed at once by the same view rolled 90, 180 and 270 degrees about the camera's
+    axis; such a view is never backed off, tilted or aimed around (it is the posture that counts);
+    stage 2's scan has none."""
+    from components.scanning.node import CloseScanner, Scanner
+    from schemas.planning import SurfacePatches
+
+    def planned(cls):
+        planner = cls.__new__(cls)  # the planner's bookkeeping only: no bus
+        planner.config, planner.stage, planner.published = cls.Config(), cls.stage, []
+        planner.patches = SurfacePatches(source="fine", patches=[_wall_patch()], chosen=[0])
+        planner.sensor_pose, planner.spec_wired = {}, lambda name: False
+        planner.publish = lambda output, msg: planner.published.append(msg)
+        planner.begin()
+        return planner
+
+    close = planned(CloseScanner)
+    rolled = [i for i, v in enumerate(close.plan) if v.extra.get("calibration")]
+    tiles = [v for v in close.plan if not v.extra.get("calibration")]
+    assert len(rolled) == 6 and len(tiles) == len(close.plan) - 6
+    cols = sorted({int(v.label.split("c")[-1]) for v in tiles})
+    for i in rolled[::3]:
+        tile = close.plan[i - 1]
+        assert not tile.extra.get("calibration")
+        assert int(tile.label.split("c")[-1]) not in (cols[0], cols[-1])  # not at the patch's ends
+        for k, roll in enumerate((90, 180, 270)):
+            v = close.plan[i + k]
+            assert np.allclose(v.position, tile.position)
+            assert np.allclose(v.rotation[:, 2], tile.rotation[:, 2])  # the same axis, the same spot
+            angle = np.degrees(np.arctan2(tile.rotation[:, 1] @ v.rotation[:, 0], tile.rotation[:, 0] @ v.rotation[:, 0]))
+            assert abs((angle - roll + 180) % 360 - 180) < 1e-6
+    assert [r.detail for r in close.published[-1].views if "calibration" in r.detail][0].endswith("(calibration)")
+    assert list(close._alternatives(close.plan[rolled[0] - 1]))[1:]  # a tile has alternatives ...
+    close.reach = SimpleNamespace(solve=lambda *a, **k: None)
+    close.last_joints, close.replica = None, None
+    assert close._replan(close.plan[rolled[0]]) is None  # ... a rolled view, if blocked, is skipped
+    assert close.record[rolled[0]].status == "skipped"
+    assert not any(v.extra.get("calibration") for v in planned(Scanner).plan)

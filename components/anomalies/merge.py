@@ -24,7 +24,7 @@ from components.anomalies.edges import pixel_area_mm2
 from components.anomalies.fusion import FusionConfig, fuse, view_weight
 from components.anomalies.grid import Surface, lift_pixels, shifted
 from components.anomalies.relief import ReliefConfig, relief_map
-from schemas.inspection import AnomalyDetection, AnomalyDetections, VolumetricDefect
+from schemas.inspection import AnomalyDetection, AnomalyDetections, VolumetricDefect, mask_png
 
 
 @dataclass
@@ -166,8 +166,8 @@ class SurfaceVotes:
                     anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
                                                     self._evidence(k, surface, region, raised)))
             grids.append(surface.grid())
-            masks.append(_png(out))
-            seen_out.append(_png((seen > 0).astype(np.uint8)))
+            masks.append(mask_png(out))
+            seen_out.append(mask_png((seen > 0).astype(np.uint8)))
         return AnomalyDetections(grids=grids, masks_png=masks, seen_png=seen_out, anomalies=anomalies,
                                  volumetric=volumetric, frames=self.frames, rule=rule, decision=self.fusion.decision)
 
@@ -342,9 +342,3 @@ def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarr
         if best != (0, 0) and score[best] >= gain * score[(0, 0)]:
             said[j], mm2[j] = shifted(said[j], *best), shifted(mm2[j], *best)
     return said, mm2
-
-
-def _png(image: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".png", image)
-    assert ok, "PNG encoding of a label mask cannot fail"
-    return data.tobytes()

@@ -195,7 +195,8 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
     if report.anomalies or _recorded(run_dir, "qam.AnomalyDetections"):
         from components.evaluate.anomalies import compare, detections, truth_faces
 
-        dets = next((detections(run_dir, topic) for topic in _topics(run_dir, "qam.AnomalyDetections")), None)
+        found = [d for d in (detections(run_dir, topic) for topic in _topics(run_dir, "qam.AnomalyDetections")) if d]
+        dets = max(found, key=lambda d: d.registered, default=None)  # the report's masks: the registrar's
         if dets is not None:
             res = compare(dets, truth, truth_faces(run_dir))
             rows += anomaly_rows(report, truth, t, {r["truth"]: (r["iou"], r["iou_aligned"]) for r in res["anomalies"]},

@@ -26,6 +26,7 @@ from components.arm.kinematics import quat_xyzw
 from components.highlight.cross import find_cross, nearest_head, on_wall, project
 from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
+from components.robot.origins import Corrected
 from schemas.capture import Capture
 from schemas.planning import Patch, SurfacePatches, View, ViewPlan
 from schemas.registration import Defect, DefectKind, DefectMap
@@ -46,7 +47,8 @@ class Highlighter(StagePlanner):
         sensors: list[str] = Field(["lrf", "d415"], description="captured at each defect: the moment the cross "
                                    "is on it (the D415 sees where the cross really is)")
         servo_steps: int = Field(3, ge=0, description="corrections of the aim from where the D415 sees the cross "
-                                 "against the screw head it sees (0: aim once, from the arm's belief alone)")
+                                 "against the screw head it sees, or (other defects) the registered place "
+                                 "(0: aim once, from the arm's belief alone)")
         servo_tolerance_mm: float = Field(0.7, gt=0, description="the cross seen nearer the head than this is on it")
         search_mm: float = Field(8.0, gt=0, description="the head is looked for this far around its registered place")
         head_diameter_mm: float = Field(8.5, gt=0, description="the site's screw heads (the screw CNN's crops assume it)")
@@ -58,6 +60,7 @@ class Highlighter(StagePlanner):
 
     def stage_setup(self) -> None:
         self.defects: list[Defect] = []
+        self.corrected: Corrected | None = None  # the registrar's self-calibration of the D415
         self.plan: list[ViewChoice] = []
         self.record: list[View] = []
         self.lengths = (0.0, 0.0)
@@ -73,6 +76,7 @@ class Highlighter(StagePlanner):
 
     def on_defects(self, msg: DefectMap) -> None:
         self.defects = [d for d in msg.defects if d.kind in self.config.kinds]
+        self.corrected = Corrected.of(msg.calibration) if msg.calibration is not None else None
 
     def begin(self) -> ViewChoice | None:
         c = self.config
@@ -149,7 +153,10 @@ class Highlighter(StagePlanner):
         the wall (its pose translated: the spot moves by as much on the plane, whatever the beam's
         angle), the joints solved from the present ones (the same posture, the same calibration
         errors), and the cross looked at again, up to ``servo_steps`` times. Other defects have
-        no mark to servo onto: the beam stays where the arm's belief aimed it."""
+        no mark of their own to servo onto: the cross is carried onto the wall through the D415
+        pose the registrar's self-calibration gives (the frame the defect's registered place is
+        in) and servoed onto that place; without a calibration the beam stays where the arm's
+        belief aimed it."""
         c, step = self.config, view.extra.get("servo", 0)
         f = cap.get("d415")
         if f is None or f.color is None or f.calibration is None:
@@ -161,12 +168,19 @@ class Highlighter(StagePlanner):
         if spot is None:
             r.detail = f"{view.label}: the cross not seen{after}"
             return
-        head = view.extra.get("head")
-        if head is None:
+        mark = view.extra.get("head")
+        calibrated = self.corrected is not None and self.corrected.frame == "d415_optical" and bool(cap.joints)
+        if mark is None and not calibrated:
             what = "the head not seen; " if view.extra["kind"] == "screw" else ""
             r.detail = f"{view.label}: {what}cross seen {1e3 * np.linalg.norm(spot - target):.1f} mm from it"
             return
-        miss = head - spot
+        if mark is None:  # no head to see: the cross through the calibrated pose, against the registered place
+            mark = target
+            spot = on_wall(seen, f.K(), f.distortion(), self.corrected.correction(cap.joints) @ f.pose, target, n)
+            if spot is None:
+                r.detail = f"{view.label}: the cross off the wall{after}"
+                return
+        miss = mark - spot
         miss -= n * float(n @ miss)  # along the wall
         r.detail = f"{view.label}: cross {1e3 * np.linalg.norm(miss):.1f} mm off the head{after}"
         if 1e3 * np.linalg.norm(miss) <= c.servo_tolerance_mm or step >= c.servo_steps or not cap.joints:

@@ -17,6 +17,9 @@ poses); here each becomes one ``Defect`` whose position is re-derived through th
   touching, scipy's connected components), each at least ``min_region_mm2``; its position is the
   region's centroid on the surface.
 
+Along its surface every position then takes the robot's self-calibration (``calibration``: the
+local model cannot say where along a flat wall a frame is; the screws seen from several postures
+can), for a sighting its own capture's correction, else the frames' nearest it.
 A volumetric defect at a screw is folded into the screw's entry (one physical defect, one entry).
 Then the world lock (``world_lock``). The uncertainty is the detection's own spread and the lock's
 (the calibration the registration could not remove) added in quadrature.
@@ -29,6 +32,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from components.registration.calibration import AlongSurface
 from components.registration.icp import transform_points
 from components.registration.local_model import LocalModel
 from schemas.inspection import AnomalyDetections, GeometryReport, ScrewDetections, ScrewFrame
@@ -51,10 +55,12 @@ def _vec(p) -> tuple[float, float, float]:
 
 class DefectMapper:
     def __init__(self, model: LocalModel, lock: np.ndarray, lock_sigma_mm: float, config: DefectConfig = DefectConfig(),
-                 planes: list[tuple[np.ndarray, np.ndarray]] = ()):
-        """``planes``: (normal, a point) of the inspected surfaces the detectors measured."""
+                 planes: list[tuple[np.ndarray, np.ndarray]] = (), along: AlongSurface | None = None):
+        """``planes``: (normal, a point) of the inspected surfaces the detectors measured; ``along``:
+        the self-calibration's correction along the surfaces (None: the believed poses')."""
         self.model, self.lock, self.lock_sigma_mm, self.config = model, lock, lock_sigma_mm, config
         self.planes = [(np.asarray(n, float), np.asarray(c, float)) for n, c in planes]
+        self.along = along
 
     def normal_at(self, p: np.ndarray) -> np.ndarray | None:
         """The normal of the measured surface ``p`` is on (nearest plane within 3 cm), else of the
@@ -65,9 +71,16 @@ class DefectMapper:
             return best[0]
         return self.model.normal_at(p, 0.015)
 
-    def _place(self, p: np.ndarray, T: np.ndarray | None = None) -> np.ndarray:
+    def _place(self, p: np.ndarray, T: np.ndarray | None = None, normal=None, capture: str | None = None) -> np.ndarray:
         T = self.model.correction_at(p) if T is None else T
-        return transform_points(self.lock @ T, np.asarray(p, float)[None])[0]
+        q = transform_points(T, np.asarray(p, float)[None])[0]
+        if self.along is not None and normal is not None:
+            q = q + self.along.shift(q, normal, capture)
+        return transform_points(self.lock, q[None])[0]
+
+    def along_surface(self, p: np.ndarray, normal) -> np.ndarray:
+        """The calibration's shift along the surface at ``p`` (zero without one)."""
+        return self.along.shift(p, normal) if self.along is not None else np.zeros(3)
 
     def _std(self, own_mm: float) -> float:
         return float(np.hypot(own_mm, self.lock_sigma_mm))
@@ -80,12 +93,13 @@ class DefectMapper:
         out = []
         for s in dets.accepted:
             believed = np.array(s.position_m)
+            n = self.normal_at(believed)
             near = tree.query_ball_point(believed, self.config.match_m) if tree is not None else []
-            placed = [self._place(sightings[i][1], self.model.correction(sightings[i][0])) for i in near]
-            pos = np.mean(placed, axis=0) if placed else self._place(believed)
+            placed = [self._place(sightings[i][1], self.model.correction(sightings[i][0]), n, sightings[i][0])
+                      for i in near]
+            pos = np.mean(placed, axis=0) if placed else self._place(believed, normal=n)
             spread = float(np.linalg.norm(np.std(placed, axis=0)) * 1e3 / np.sqrt(len(placed))) if len(placed) > 1 \
                 else s.position_std_mm
-            n = self.normal_at(believed)
             if s.laser_head_m is not None and n is not None:  # along the wall, the camera's sightings; off it,
                 head = transform_points(self.lock, np.array(s.laser_head_m)[None])[0]  # the finder's reading
                 pos = pos + n * float(n @ (head - pos))
@@ -107,7 +121,8 @@ class DefectMapper:
                 labels = masks.setdefault(k, dets.mask(k))
                 on_wall = self._centroid_on_wall(on_wall, dets.grids[k], labels == a.label)
             out.append(Defect(id=a.id, kind=a.kind, source=f"{topic}:{a.id}", surface=a.surface,
-                              position_m=_vec(self._place(on_wall)), believed_m=_vec(a.centroid_m),
+                              position_m=_vec(self._place(on_wall, normal=normals.get(a.surface))),
+                              believed_m=_vec(a.centroid_m),
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(a.surface),
                               frames=a.frames, area_mm2=a.area_mm2))
         for v in dets.volumetric:
@@ -115,7 +130,8 @@ class DefectMapper:
             if v.surface in normals:
                 on_wall = self.model.onto_surface(on_wall, np.array(normals[v.surface]))
             out.append(Defect(id=v.id, kind="volumetric", source=f"{topic}:{v.id}", surface=v.surface,
-                              position_m=_vec(self._place(on_wall)), believed_m=_vec(v.centroid_m),
+                              position_m=_vec(self._place(on_wall, normal=normals.get(v.surface))),
+                              believed_m=_vec(v.centroid_m),
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(v.surface),
                               area_mm2=v.area_mm2, size_mm=v.height_mm))
         return out
@@ -160,7 +176,7 @@ class DefectMapper:
             centre = surface_pts.mean(axis=0)
             peak = float(d[np.argmax(np.abs(d))])
             out.append(Defect(id=f"not_flat_{len(out):02d}", kind="not_flat", source=f"{topic}:{sid}", surface=sid,
-                              position_m=_vec(self._place(centre)), believed_m=_vec(centre),
+                              position_m=_vec(self._place(centre, normal=n)), believed_m=_vec(centre),
                               position_std_mm=self._std(cell_m * 1e3 / np.sqrt(12)), normal=_vec(n),
                               area_mm2=area, size_mm=peak))
         return out

@@ -10,12 +10,15 @@ It listens to every capture bundle from the start:
 - the detectors' results (screws with their per-frame sightings, anomalies, the geometry report
   and its flatness map) are kept as they come.
 
-When the sequencer starts its stage (``register``), the local model is registered onto the site
-model by Cluster ICP (``cicp``), the result fused with what the robot's calibration guarantees
-(``world_lock``), and every detection becomes one entry of the world-locked defect map
-(``defects``). Publishes ``registration`` (per-frame corrections, the site registration),
-``defects``, ``model`` and ``site`` (the two clouds, for the viewer) and its stage status. A pure
-function of its inputs: ``qam replay --verify`` re-runs it exactly.
+When the sequencer starts its stage (``register``), the robot calibrates itself from the screw
+heads it saw from several postures (``calibration``: where along a wall each frame really is),
+the local model is registered onto the site model by Cluster ICP (``cicp``), the result fused with
+what the robot's calibration guarantees (``world_lock``), and every detection becomes one entry of
+the world-locked defect map (``defects``; the anomaly masks moved with them: ``masks``). Publishes
+``registration`` (per-frame corrections, the self-calibration, the site registration),
+``defects``, ``anomalies`` (the registered masks), ``model`` and ``site`` (the two clouds, for the
+viewer) and its stage status. A pure function of its inputs: ``qam replay --verify`` re-runs it
+exactly.
 """
 from __future__ import annotations
 
@@ -23,10 +26,12 @@ import numpy as np
 from pydantic import Field
 
 from components.mapping.integrate import Camera, world_points
+from components.registration.calibration import AlongSurface, CalibrationConfig, self_calibrate
 from components.registration.cicp import CICPConfig, cicp, surfels_of, thinned
 from components.registration.defects import DefectConfig, DefectMapper
 from components.registration.icp import pose_error
 from components.registration.local_model import LocalModel, LocalModelConfig
+from components.registration.masks import moved_masks
 from components.registration.world_lock import fuse, prior_sigma
 from runtime.node import Node, NodeConfig
 from schemas.capture import Capture, SensorFrame
@@ -59,6 +64,7 @@ class Registrar(Node):
         site_sigma_mm: float = Field(20.0, gt=0, description="the site model's own accuracy (the Kinect's multipath "
                                      "makes the mockup's inside corner 1-4 cm too far: bench/registration.py)")
         defects: DefectConfig = Field(default_factory=DefectConfig)
+        calibration: CalibrationConfig = Field(default_factory=CalibrationConfig)
         display_m: float = Field(0.01, gt=0, description="the clouds published for the viewer are thinned to this")
 
     inputs = {"capture": Capture, "stage": StageCommand, "screws": ScrewDetections, "checked_screws": ScrewDetections,
@@ -66,14 +72,15 @@ class Registrar(Node):
               "flatness": PointCloud}
     optional_inputs = frozenset({"screws", "checked_screws", "screw_frames", "anomalies", "geometry", "flatness"})
     bundle_sensors = {"capture": frozenset({"kinect", "d415"})}
-    outputs = {"registration": RegistrationReport, "defects": DefectMap, "model": PointCloud, "site": PointCloud,
-               "status": StageStatus}
+    outputs = {"registration": RegistrationReport, "defects": DefectMap, "anomalies": AnomalyDetections,
+               "model": PointCloud, "site": PointCloud, "status": StageStatus}
 
     def setup(self) -> None:
         self.stage_now = ""
         self.dense_on = False
         self.site_chunks: list[np.ndarray] = []
         self.model = LocalModel(self.config.local)
+        self.joints: dict[str, list[float]] = {}  # the dense frames' joint readings, for the self-calibration
         self.cameras: dict[str, Camera] = {}
         self.screws: dict[str, ScrewDetections] = {}
         self.screw_frames: list[ScrewFrame] = []
@@ -97,6 +104,7 @@ class Registrar(Node):
         if self.stage_now == c.site_stage and (f := cap.get(c.site_sensor)) is not None and f.depth is not None:
             self.site_chunks.append(thinned(self._lift(f), c.site_m))
         if self.dense_on and not self.finished and (f := cap.get(c.dense_sensor)) is not None and f.depth is not None:
+            self.joints[cap.capture_id] = list(cap.joints)
             pts = self._lift(f)
             if len(pts) > 1000:
                 self.model.add(cap.capture_id, pts)
@@ -135,6 +143,8 @@ class Registrar(Node):
         header = Header(stamp_ns=self.now(), frame_id="world")
         report = RegistrationReport(header=header, frames=self.model.frames, local_points=len(local),
                                     site_points=len(site), lock=c.lock)
+        along = self._calibrate()
+        report.calibration = along.calibration.report if along is not None else None
         prior_mm, prior_deg = prior_sigma(self.mission.robot)
         lock = np.eye(4)
         if len(local) > 1000 and len(site) > 1000:
@@ -143,9 +153,13 @@ class Registrar(Node):
             self.log(f"no site registration: {len(local)} local and {len(site)} site points", "warning")
         fused_sigma = float(1 / np.sqrt(1 / prior_mm ** 2 + 1 / c.site_sigma_mm ** 2)) if c.lock == "robot" \
             else c.site_sigma_mm
-        defects = self._defects(lock, fused_sigma)
+        mapper = self._mapper(lock, fused_sigma, along)
+        defects = self._defects(mapper)
         self.publish("registration", report)
-        self.publish("defects", DefectMap(header=header, defects=defects, lock=c.lock))
+        self.publish("defects", DefectMap(header=header, defects=defects, lock=c.lock, calibration=report.calibration))
+        if self.anomalies is not None:
+            self.publish("anomalies", moved_masks(self.anomalies, mapper.along_surface).model_copy(
+                update={"header": header}))
         if len(local):
             self.publish("model", voxel_cloud(thinned(local, c.display_m), header=header))
         if len(site):
@@ -174,12 +188,34 @@ class Registrar(Node):
                                 site_sigma_mm=c.site_sigma_mm, measured=_matrix(a.transform),
                                 applied=_matrix(applied)), applied
 
-    def _defects(self, lock: np.ndarray, sigma_mm: float) -> list:
+    def _calibrate(self) -> AlongSurface | None:
+        """The self-calibration from the screws' sightings (the laser-checked list's screws when
+        there is one), None when too few screws were seen from two captures."""
+        if not self.screws:
+            return None
+        which = "checked_screws" if "checked_screws" in self.screws else "screws"
+        sightings = [(f.capture_id, np.array(s.position_m)) for f in self.screw_frames for s in f.sightings
+                     if s.position_m is not None]
+        cal = self_calibrate(sightings, [np.array(s.position_m) for s in self.screws[which].accepted], self.joints,
+                             self.mission.robot, self.config.calibration, self.config.defects.match_m)
+        if cal is None:
+            self.log("no self-calibration: too few screws seen from two captures", "warning")
+            return None
+        r = cal.report
+        self.log(f"self-calibration from {r.screws} screws ({r.sightings} sightings, {r.rejected} dropped): their "
+                 f"disagreement {r.residual_before_mm:.2f} -> {r.residual_after_mm:.2f} mm, the frames moved "
+                 f"{r.correction_median_mm:.2f} mm (max {r.correction_max_mm:.2f})")
+        return AlongSurface(cal, self.joints, {f.capture_id: np.array(f.centre_m) for f in self.model.frames},
+                            self.config.local.blend_frames)
+
+    def _mapper(self, lock: np.ndarray, sigma_mm: float, along: AlongSurface | None) -> DefectMapper:
         planes = [(s.normal, s.centroid_m) for s in self.geometry.surfaces] if self.geometry is not None else []
         planes += [(g.normal, g.origin_m) for g in self.anomalies.grids] if self.anomalies is not None else []
         if not planes:  # nothing measured: the site's drawing
             planes = [(p.normal, p.centroid_m) for p in Patch.of_site(self.mission.site)]
-        mapper = DefectMapper(self.model, lock, sigma_mm, self.config.defects, planes)
+        return DefectMapper(self.model, lock, sigma_mm, self.config.defects, planes, along)
+
+    def _defects(self, mapper: DefectMapper) -> list:
         out = []
         if self.screws:  # the laser-checked list when there is one (states), else the detector's
             which = "checked_screws" if "checked_screws" in self.screws else "screws"

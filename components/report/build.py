@@ -3,7 +3,7 @@
 Read from the recording alone (the last message of each kind, whatever node published it), never
 from the scene: the geometry detector's surfaces, flatness and corner; the anomaly detector's
 per-surface label masks (written beside the report as 16-bit PNGs, the truth masks' convention)
-and anomalies; the screws with their laser-checked states; positions from the registrar's
+and anomalies, as the registrar moved them where there is its version; the screws with their laser-checked states; positions from the registrar's
 world-locked defect map where there is one; the stages' coverage as the planners measured it.
 Also ``defects.json`` (the defect map itself) beside it.
 """
@@ -72,6 +72,10 @@ def collect(run_dir: Path) -> RunData:
                     data.highlight = plan
             elif schema == "qam.ScrewDetections":
                 screws[topic] = ScrewDetections.codec().decode(last.data)
+            elif schema == "qam.AnomalyDetections":  # the registrar's (masks where registration put them) first
+                a = AnomalyDetections.codec().decode(last.data)
+                if data.anomalies is None or a.registered >= data.anomalies.registered:
+                    data.anomalies = a
             else:
                 msg = KINDS[schema].codec().decode(last.data)
                 setattr(data, {"qam.GeometryReport": "geometry", "qam.AnomalyDetections": "anomalies",

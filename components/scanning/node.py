@@ -68,6 +68,10 @@ class Scanner(StagePlanner):
                                              "of a tile leaves room only farther off)")
         aim_max_views: int = Field(4, ge=1, description="... at most this many views for one tile")
         aim_ik_tries: int = Field(32, ge=1, description="... reachability checks for one tile")
+        calibration_rolls_deg: list[float] = Field([], description="some tiles seen again, the camera rolled about "
+                                                   "its axis by these angles: the same screws from other postures, "
+                                                   "for the registrar's self-calibration ([]: none)")
+        calibration_tiles: int = Field(2, ge=1, description="... that many tiles per patch, spread along it")
 
     inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud, "fine_info": MapInfo,
               "fine_updates": PointCloud}
@@ -136,12 +140,40 @@ class Scanner(StagePlanner):
         start = self.sensor_pose.get("d415", np.eye(4))[:3, 3]
         seq, length, greedy = order(np.array([v.position for v in views]).reshape(-1, 3), start)
         self.lengths = (length, greedy)
-        self.plan = [ViewChoice(views[k].position, views[k].rotation, list(c.sensors), c.frame,
-                                f"patch {views[k].patch} r{views[k].row}c{views[k].col}",
-                                {"patch": views[k].patch, "backoff": 0, "index": i}) for i, k in enumerate(seq)]
+        again = self._calibration_tiles(views)
+        self.plan = []
+        for k in seq:
+            v = views[k]
+            label = f"patch {v.patch} r{v.row}c{v.col}"
+            self.plan.append(ViewChoice(v.position, v.rotation, list(c.sensors), c.frame, label,
+                                        {"patch": v.patch, "backoff": 0, "index": len(self.plan)}))
+            for roll in (c.calibration_rolls_deg if k in again else []):  # right after it: no travel
+                a = np.radians(roll)
+                about_z = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+                self.plan.append(ViewChoice(v.position, v.rotation @ about_z, list(c.sensors), c.frame,
+                                            f"{label} rolled {roll:+.0f} deg (calibration)",
+                                            {"patch": v.patch, "backoff": 0, "index": len(self.plan),
+                                             "calibration": True}))
         self.record = [self._view(i, v, "planned") for i, v in enumerate(self.plan)]
         self._publish_plan()
         return None
+
+    def _calibration_tiles(self, views) -> set[int]:
+        """The tiles seen again rolled: per patch ``calibration_tiles`` of its middle row, spread
+        along it (the same screws from postures whose errors differ most: a roll turns the
+        hand-eye error about the camera's axis)."""
+        c = self.config
+        if not c.calibration_rolls_deg:
+            return set()
+        out: set[int] = set()
+        for patch in dict.fromkeys(v.patch for v in views):
+            mine = [i for i, v in enumerate(views) if v.patch == patch]
+            rows = sorted({views[i].row for i in mine})
+            middle = [i for i in mine if views[i].row == rows[len(rows) // 2]]
+            middle.sort(key=lambda i: views[i].col)
+            n = min(c.calibration_tiles, len(middle))
+            out.update(middle[j] for j in np.unique(np.round(np.linspace(0, len(middle) - 1, n + 2)[1:-1]).astype(int)))
+        return out
 
     def _view(self, i: int, v: ViewChoice, status: str, detail: str = "") -> View:
         return View(id=f"scan_{i:03d}", frame=v.frame, position_m=tuple(v.position.tolist()),
@@ -212,7 +244,8 @@ class Scanner(StagePlanner):
         12 cm from the screw left it at the image's edge). The number queued."""
         c = self.config
         patch = next((p for p in (self.patches.patches if self.patches else []) if p.id == view.extra["patch"]), None)
-        if self.replica is None or patch is None or view.extra.get("gap") or not c.aim_tilts_deg:
+        if self.replica is None or patch is None or view.extra.get("gap") or view.extra.get("calibration") \
+                or not c.aim_tilts_deg:
             return 0
         spot = view.position + c.standoff_m * view.rotation[:, 2]
         gaps = tile_gaps(patch, spot, footprint(c.standoff_m, *D415_FOV), c.gap_cell_m, c.gap_min_cells, c.aim_parts)
@@ -252,7 +285,8 @@ class Scanner(StagePlanner):
         None: skipped, with its reason in the plan."""
         c = self.config
         seed = np.array(self.last_joints) if self.last_joints else None
-        options = [(view.position, view.rotation, "")] if view.extra.get("gap") else self._alternatives(view)
+        fixed = view.extra.get("gap") or view.extra.get("calibration")  # taken as planned or not at all
+        options = [(view.position, view.rotation, "")] if fixed else self._alternatives(view)
         for position, rotation, note in options:
             q = self.reach.solve(c.frame, position, rotation, seed=seed, free_roll=view.free_roll)
             if q is not None:
@@ -298,7 +332,9 @@ class CloseScanner(Scanner):
     are far for this standoff) and no margin past the patch's ends (its views already overlap; the
     margin moved the close tiles and cut two discolorations by 15 % on seed 7), and no view backed off
     past the detector's 50 cm depth cut (seed 3's tiles in the inside corner, backed off to 0.58 m,
-    gave it nothing of a crack there: tilted and turned views at the standoff are tried instead)."""
+    gave it nothing of a crack there: tilted and turned views at the standoff are tried instead).
+    Some of its tiles are seen again with the camera rolled (``calibration_rolls_deg``): the
+    registrar's self-calibration needs the same screws from postures whose errors differ."""
 
     stage = "close_scan"
 
@@ -309,3 +345,4 @@ class CloseScanner(Scanner):
         margin_m: float = Field(0.0, ge=0, lt=0.3)
         max_distance_m: float | None = Field(0.5, gt=0)
         aim_distances_m: list[float] = Field([0.38, 0.5, 0.6])
+        calibration_rolls_deg: list[float] = Field([90.0, 180.0, 270.0])

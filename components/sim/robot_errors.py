@@ -16,33 +16,19 @@ is the encoders' reading, and the poses the model gives for it (the robot's *bel
 """
 from __future__ import annotations
 
-import xml.etree.ElementTree as ET
 import zlib
-from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from components.robot import JOINTS, URDF
+from components.robot import JOINTS
+from components.robot.origins import (ARM_JOINTS, SENSOR_MOUNTS, TRACK_JOINT, OriginErrors,  # noqa: F401
+                                      with_origin_errors)
 from schemas.robot import RobotSpec
 
-ARM_JOINTS = ("carriage_to_base", "joint_1", "joint_2", "joint_3", "joint_4", "joint_5", "joint_6", "link_6_to_tool0")
-TRACK_JOINT = "world_to_track"
-SENSOR_MOUNTS = ("kinect_to_optical", "d415_to_optical", "kit_to_lrf_0", "kit_to_lrf_1", "kit_to_lrf_2",
-                 "kit_to_laser_cross")
+RobotErrors = OriginErrors  # the simulator's name for them: the real robot's draw
 
 
-@dataclass(frozen=True)
-class RobotErrors:
-    """Per URDF joint: (translation error m, rotation error as a rotation vector rad)."""
-
-    origins: dict[str, tuple[np.ndarray, np.ndarray]]
-
-    def is_zero(self) -> bool:
-        return all(not np.any(d) and not np.any(r) for d, r in self.origins.values())
-
-
-def draw_errors(spec: RobotSpec, seed: int) -> RobotErrors:
+def draw_errors(spec: RobotSpec, seed: int) -> OriginErrors:
     """The run's calibration errors, from the mission seed (its own stream: independent of the
     order of anything else the simulator draws)."""
     rng = np.random.default_rng(np.random.SeedSequence([seed, zlib.crc32(b"robot calibration")]))
@@ -54,27 +40,12 @@ def draw_errors(spec: RobotSpec, seed: int) -> RobotErrors:
     he = spec.hand_eye_error
     for j in SENSOR_MOUNTS:
         out[j] = (rng.normal(0, he.translation_mm / 1000, 3), rng.normal(0, np.radians(he.rotation_deg), 3))
-    return RobotErrors(out)
+    return OriginErrors(out)
 
 
-def _floats(text: str | None) -> np.ndarray:
-    return np.array([float(v) for v in (text or "0 0 0").split()])
-
-
-def real_urdf(errors: RobotErrors) -> str:
+def real_urdf(errors: OriginErrors) -> str:
     """The robot model with the errors applied to its joint origins: the robot as it really is."""
-    tree = ET.parse(URDF)
-    joints = {j.get("name"): j for j in tree.getroot().iter("joint")}
-    for name, (dxyz, drot) in errors.origins.items():
-        joint = joints[name]
-        origin = joint.find("origin")
-        if origin is None:
-            origin = ET.SubElement(joint, "origin")
-        xyz, rpy = _floats(origin.get("xyz")), _floats(origin.get("rpy"))
-        R = Rotation.from_euler("xyz", rpy) * Rotation.from_rotvec(drot)  # the error, in the joint's own frame
-        origin.set("xyz", " ".join(f"{v:.12g}" for v in xyz + dxyz))
-        origin.set("rpy", " ".join(f"{v:.12g}" for v in R.as_euler("xyz")))
-    return ET.tostring(tree.getroot(), encoding="unicode")
+    return with_origin_errors(errors)
 
 
 class Encoders:
