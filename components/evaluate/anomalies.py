@@ -1,6 +1,7 @@
 """The surface-anomaly detector against the truth: per anomaly mask IoU and area, misses and false ones.
 
-The last ``qam.AnomalyDetections`` of a run (its surfaces' (s, t) grids and label masks) is
+The last ``qam.AnomalyDetections`` of a run (its surfaces' (s, t) grids and label masks; the
+registrar's, moved by the robot's self-calibration, where the run has it: those are the report's) is
 compared with the scene's truth masks (``scene/masks/<face>.png``, the texture's own pixels): each
 truth pixel is carried to the world on its true face (the scene is rebuilt from
 ``scene/scene_spec.json``: the evaluator is a truth-holder) and dropped into the detector's grid
