@@ -103,3 +103,19 @@ def test_a_dark_heads_centre_is_found_to_a_fraction_of_a_pixel_from_a_rough_gues
     assert np.linalg.norm(got - centre) < 0.3
     assert np.allclose(dark_centroid(np.full((60, 60), 150, np.uint8), centre, 5.0), centre)  # no head: as given
 
+
+
+def test_a_head_by_the_images_border_is_centred_on_itself_not_on_the_dark_rows_beside_it():
+    """Recorded on seed 3 (s3n, highlight_0005): a stray red pixel on the head, painted out,
+    left a Hough circle twice the head's size, whose centroid took in the image's dark bottom
+    rows: the head 10 px (7 mm) low, and the servo put the cross 10.6 mm from it. Only the dark
+    blob nearest the circle's centre counts."""
+    rng = np.random.default_rng(0)
+    gray = (107 + rng.normal(0, 1.5, (360, 640))).clip(0, 255).astype(np.uint8)
+    ys, xs = np.mgrid[0:360, 0:640]
+    gray[np.hypot(xs - 476.0, ys - 337.0) <= 4.5] = 40
+    gray[357:] = 37  # the dark rows at the bottom of the D415's image
+    found = dark_centroid(gray, np.array([478.5, 343.5]), 10.2)
+    assert np.linalg.norm(found - [476.0, 337.0]) < 0.5, found
+    alone = dark_centroid(gray[:350], np.array([478.5, 343.5]), 10.2)  # without the rows: the same
+    assert np.linalg.norm(found - alone) < 1e-9

@@ -127,6 +127,13 @@ def dark_centroid(gray: np.ndarray, centre: np.ndarray, radius: float) -> np.nda
     weight = np.clip(board - patch - 3.0 * float(np.std(patch[ring])), 0.0, None) * (dist <= 1.5 * r)
     if weight.sum() <= 0:
         return np.asarray(centre, float)
+    # only the dark blob nearest the centre: a Hough circle too large for the head reaches other dark
+    # things (seed 3: the image's dark bottom rows pulled a head by the border 10 px down, 7 mm)
+    count, blobs = cv2.connectedComponents((weight > 0).astype(np.uint8), connectivity=8)
+    if count > 2:
+        dark = np.flatnonzero(blobs.ravel())
+        nearest = dark[np.argmin(dist.ravel()[dark])]
+        weight = weight * (blobs == blobs.ravel()[nearest])
     return np.array([(weight * xs).sum(), (weight * ys).sum()]) / weight.sum()
 
 
