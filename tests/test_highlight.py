@@ -119,3 +119,50 @@ def test_a_head_by_the_images_border_is_centred_on_itself_not_on_the_dark_rows_b
     assert np.linalg.norm(found - [476.0, 337.0]) < 0.5, found
     alone = dark_centroid(gray[:350], np.array([478.5, 343.5]), 10.2)  # without the rows: the same
     assert np.linalg.norm(found - alone) < 1e-9
+
+
+def test_a_defect_without_a_head_is_servoed_through_the_calibrated_camera_pose():
+    """A crack has no mark of its own in the image: the cross the D415 sees is carried onto the
+    wall through the D415 pose the registrar's self-calibration gives, and the module moved by
+    what separates it from the registered place; without a calibration the aim stays the belief's."""
+    from types import SimpleNamespace
+
+    import pinocchio as pin
+
+    from components.highlight.node import Highlighter
+    from schemas.planning import View
+
+    img = _lines([((0, 180), (640, 180)), ((320, 0), (320, 360))])
+    K = np.array([[462.0, 0, 320.0], [0, 462.0, 180.0], [0, 0, 1.0]])
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])  # looking along +y
+    pose[:3, 3] = [2.8, 1.25, 1.0]
+    seen = find_cross(img)
+    target = on_wall(seen, K, np.zeros(5), pose, np.array([2.8, 1.6, 1.0]), np.array([0.0, -1.0, 0.0]))
+    frame = SimpleNamespace(color=True, calibration=True, K=lambda: K, distortion=lambda: np.zeros(5),
+                            color_array=lambda: img, pose=pose)
+    cap = SimpleNamespace(get=lambda sensor: frame, joints=[0.0] * 7)
+    asked = []
+
+    def planner(corrected):
+        h = Highlighter.__new__(Highlighter)  # the servo's bookkeeping only: no bus, no arm
+        h.config, h.plan, h.corrected = Highlighter.Config(), [], corrected
+        h.kinematics = SimpleNamespace(fk=lambda q, frame: pin.SE3(np.eye(3), np.array([2.8, 1.25, 1.0])))
+        h.joints_near = lambda frame, R, t, q0: asked.append(t) or np.zeros(7)
+        return h
+
+    from components.planning.stage import ViewChoice
+
+    view = ViewChoice(None, None, ["d415"], "laser_cross", "crack", {"kind": "crack", "target": target,
+                                                                     "normal": np.array([0.0, -1.0, 0.0])})
+    record = View(id="highlight_000", frame="laser_cross", position_m=(0, 0, 0), orientation_xyzw=(0, 0, 0, 1))
+    believed = planner(None)
+    believed._servo(view, cap, record)
+    assert not believed.plan and not asked and "cross seen 0.0 mm from it" in record.detail
+    shift = np.eye(4)
+    shift[:3, 3] = [0.002, 0.0, -0.001]  # the calibrated D415 is 2 mm along the wall, 1 mm lower
+    servoed = planner(SimpleNamespace(frame="d415_optical", correction=lambda q: shift))
+    servoed._servo(view, cap, record)
+    assert len(servoed.plan) == 1 and servoed.plan[0].extra["servo"] == 1
+    assert np.allclose(asked[0], [2.8 - 0.002, 1.25, 1.0 + 0.001], atol=1e-9)  # moved by the miss
+    assert "cross 2.2 mm off its registered place" in record.detail

@@ -168,21 +168,21 @@ class Highlighter(StagePlanner):
         if spot is None:
             r.detail = f"{view.label}: the cross not seen{after}"
             return
-        mark = view.extra.get("head")
+        mark, what = view.extra.get("head"), "the head"
         calibrated = self.corrected is not None and self.corrected.frame == "d415_optical" and bool(cap.joints)
         if mark is None and not calibrated:
             what = "the head not seen; " if view.extra["kind"] == "screw" else ""
             r.detail = f"{view.label}: {what}cross seen {1e3 * np.linalg.norm(spot - target):.1f} mm from it"
             return
         if mark is None:  # no head to see: the cross through the calibrated pose, against the registered place
-            mark = target
+            mark, what = target, "its registered place (calibrated pose)"
             spot = on_wall(seen, f.K(), f.distortion(), self.corrected.correction(cap.joints) @ f.pose, target, n)
             if spot is None:
                 r.detail = f"{view.label}: the cross off the wall{after}"
                 return
         miss = mark - spot
         miss -= n * float(n @ miss)  # along the wall
-        r.detail = f"{view.label}: cross {1e3 * np.linalg.norm(miss):.1f} mm off the head{after}"
+        r.detail = f"{view.label}: cross {1e3 * np.linalg.norm(miss):.1f} mm off {what}{after}"
         if 1e3 * np.linalg.norm(miss) <= c.servo_tolerance_mm or step >= c.servo_steps or not cap.joints:
             return
         pose = self.kinematics.fk(np.array(cap.joints), c.frame)
