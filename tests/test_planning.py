@@ -293,7 +293,8 @@ def test_the_close_scan_backs_a_blocked_view_off_no_farther_than_its_detector_se
 
     close = distances(CloseScanner)
     assert max(d for d, _ in close) <= 0.5 + 1e-9
-    assert [n for _, n in close][:2] == ["", "backed off 0.10 m"] and any("tilted" in n for _, n in close)
+    assert [n for _, n in close][:4] == ["", "rolled 180 deg", "backed off 0.10 m", "rolled 180 deg, backed off 0.10 m"]
+    assert any("tilted" in n for _, n in close)
     assert any(abs(d - 0.7) < 1e-9 for d, _ in distances(Scanner))
 
 

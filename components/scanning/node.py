@@ -48,6 +48,7 @@ class Scanner(StagePlanner):
         backoff_tries: int = Field(2, ge=0)
         max_distance_m: float | None = Field(None, gt=0, description="a view is not backed off farther from the "
                                              "surface than this (None: as far as backoff_tries takes it)")
+        roll_over: bool = Field(True, description="a blocked square view is tried rolled 180 deg (the same footprint)")
         tilts_deg: list[float] = Field([25.0, 45.0, -25.0], description="when no square view is free: look at "
                                        "the same spot from above (+) or below (-) by these angles")
         yaws_deg: list[float] = Field([30.0, -30.0], description="... or from the side")
@@ -263,13 +264,21 @@ class Scanner(StagePlanner):
 
     def _alternatives(self, view: ViewChoice):
         """(position, rotation, note): the view as planned, backed off, then tilted or turned about
-        the spot it looks at (same distance), for when the square view is blocked."""
+        the spot it looks at (same distance), for when the square view is blocked; each square one
+        also rolled 180 deg about the camera's axis (``roll_over``: the same footprint from another
+        posture of the arm; seed 11's square views high on wall_b had the forearm within 3 cm of
+        the box at roll 0 on the fine map, and were tilted 25 deg, which put half of each frame past
+        the anomaly detector's 50 cm cut: a crack there was seen by one frame, 9 mm off)."""
         c = self.config
         normal = -view.rotation[:, 2]
+        upside_down = view.rotation @ np.diag([-1.0, -1.0, 1.0])  # the same footprint, another posture
         for k in range(c.backoff_tries + 1):
             if k and c.max_distance_m is not None and c.standoff_m + k * c.backoff_m > c.max_distance_m + 1e-9:
                 break
             yield view.position + k * c.backoff_m * normal, view.rotation, f"backed off {k * c.backoff_m:.2f} m" if k else ""
+            if c.roll_over:
+                yield (view.position + k * c.backoff_m * normal, upside_down,
+                       "rolled 180 deg" + (f", backed off {k * c.backoff_m:.2f} m" if k else ""))
         spot = view.position - c.standoff_m * normal
         x_axis = view.rotation[:, 0]
         for axis, angles, what in ((x_axis, c.tilts_deg, "tilted"), (np.array([0.0, 0.0, 1.0]), c.yaws_deg, "turned")):
