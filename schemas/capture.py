@@ -83,6 +83,7 @@ class Capture:
     joints: list[float] = field(default_factory=list)  # the robot's joint readings at the capture
     laser_cross: bool = False  # the laser cross-line module was on (its lines are in the colour image)
     steering: bool = False  # taken to steer the arm, not as a view of the site (the detectors skip it)
+    calibration: bool = False  # a view for the self-calibration: its pose error is not its neighbours'
 
     manifest: ClassVar[type] = CaptureInfo
     part_types: ClassVar[dict[str, type]] = {"color": RawImage, "depth": RawImage,
@@ -113,4 +114,5 @@ class Capture:
                                            depth=got.get("depth"), ranges=got.get("ranges"),
                                            valid_fraction=s.valid_fraction,
                                            topics={role: ref.topic for role, ref in s.parts.items()})
-        return cls(info.capture_id, info.header, frames, list(info.joints), info.laser_cross, info.steering)
+        return cls(info.capture_id, info.header, frames, list(info.joints), info.laser_cross, info.steering,
+                   info.calibration)

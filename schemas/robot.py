@@ -103,6 +103,8 @@ class CaptureRequest(Message):
                                                  "shows its lines")
     steering: bool = Field(False, description="taken to steer the arm (the highlight's servoing), not as a view "
                                               "of the site: the detectors skip it")
+    calibration: bool = Field(False, description="a view for the robot's self-calibration (screws seen again from "
+                              "another posture): the screw detector takes it, the anomaly detector not")
 
 
 class PartRef(BaseModel):
@@ -139,6 +141,7 @@ class CaptureInfo(Message):
     laser_cross: bool = Field(False, description="the laser cross-line module was on: its red lines are in the "
                                                  "colour image (not a frame for the detectors)")
     steering: bool = Field(False, description="taken to steer the arm, not as a view of the site (the detectors skip it)")
+    calibration: bool = Field(False, description="a view for the self-calibration (the anomaly detector skips it)")
 
 
 class CaptureTruth(Message):

@@ -189,3 +189,26 @@ def test_an_anomaly_mask_moves_by_the_shift_along_its_surface():
     one = dets.model_copy(update={"masks_png": [mask_png(thin)], "anomalies": [crack]})
     out = moved_masks(one, lambda p, n: np.array([0.0004, 0.0, -0.0004])).mask(0)
     assert (out == 1).sum() == 80
+
+
+def test_a_calibration_view_goes_to_the_screws_not_to_the_anomaly_mosaic():
+    """A rolled view's pose error is not its neighbours' (the hand-eye error turns with it): the
+    anomaly detector leaves it out of its mosaic; the flag travels from the request to the
+    capture the detectors receive."""
+    from types import SimpleNamespace
+
+    from components.anomalies.node import AnomalyDetector
+    from schemas.capture import Capture
+    from schemas.header import Header
+    from schemas.robot import CaptureInfo, CaptureRequest
+
+    assert CaptureRequest(capture_id="c", sensors=["d415"], calibration=True).calibration
+    info = CaptureInfo(header=Header(stamp_ns=1), capture_id="c", sensors=[], calibration=True)
+    assert Capture.assemble(info, {}).calibration
+    frame = SimpleNamespace(color=True, depth=True, calibration=True)
+    added = []
+    node = AnomalyDetector.__new__(AnomalyDetector)  # the capture gate only: no bus
+    node.collecting, node.config = True, AnomalyDetector.Config()
+    node.pipeline = SimpleNamespace(add=lambda *a: added.append(a))
+    node.on_capture(SimpleNamespace(get=lambda sensor: frame, steering=False, laser_cross=False, calibration=True))
+    assert not added

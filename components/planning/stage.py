@@ -94,6 +94,7 @@ class ViewChoice:
     joints: np.ndarray | None = None  # go to these joints instead (frame and pose ignored)
     laser_cross: bool = False  # the cross-line module on for the capture
     steering: bool = False  # a capture to steer by, not a view of the site (the detectors skip it)
+    calibration: bool = False  # a view for the self-calibration (the anomaly detector skips it)
 
 
 class StageConfig(NodeConfig):
@@ -196,7 +197,7 @@ class StagePlanner(Node):
             return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame,
                               f"{base} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})",
                               {**view.extra, "option": k}, free_roll=True, laser_cross=view.laser_cross,
-                              steering=view.steering)
+                              steering=view.steering, calibration=view.calibration)
         return None
 
     def avoid_unknown(self) -> bool:
@@ -237,7 +238,8 @@ class StagePlanner(Node):
         if msg.ok:
             self.awaiting = "capture"
             self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=self.current.sensors,
-                                                   laser_cross=self.current.laser_cross, steering=self.current.steering))
+                                                   laser_cross=self.current.laser_cross, steering=self.current.steering,
+                                                   calibration=self.current.calibration))
             return
         self.view_failed(self.current, msg)
         self._plan()
@@ -297,7 +299,8 @@ class StagePlanner(Node):
         if view.frame is None and view.joints is None:  # look from where we are
             self.awaiting = "capture"
             self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=view.sensors,
-                                                   laser_cross=view.laser_cross, steering=view.steering))
+                                                   laser_cross=view.laser_cross, steering=view.steering,
+                                                   calibration=view.calibration))
             return
         self.awaiting = "result"
         if view.joints is not None:

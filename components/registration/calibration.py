@@ -175,13 +175,14 @@ class AlongSurface:
     placed it across the surface (ICP between frames pins that), the calibration is what says
     where along it. For a point seen in one capture that capture's correction; for one mosaicked
     from several (an anomaly, a region) the corrections of the ``blend`` frames nearest it, by
-    inverse squared distance of their centres."""
+    inverse squared distance of their centres (``centres``: the frames such a detection was made of;
+    a sighting's own capture need not be among them)."""
 
     def __init__(self, calibration: Calibration, joints: dict[str, list[float]], centres: dict[str, np.ndarray],
                  blend: int = 4):
         self.calibration = calibration
         self.ids = [c for c in sorted(centres) if c in joints]
-        self.C = {c: calibration.correction(joints[c]) for c in self.ids}
+        self.C = {c: calibration.correction(q) for c, q in sorted(joints.items())}
         self.tree = cKDTree(np.array([centres[c] for c in self.ids])) if self.ids else None
         self.blend = blend
 

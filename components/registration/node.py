@@ -81,6 +81,7 @@ class Registrar(Node):
         self.site_chunks: list[np.ndarray] = []
         self.model = LocalModel(self.config.local)
         self.joints: dict[str, list[float]] = {}  # the dense frames' joint readings, for the self-calibration
+        self.rolled: set[str] = set()  # the calibration views (the detectors' mosaics do not have them)
         self.cameras: dict[str, Camera] = {}
         self.screws: dict[str, ScrewDetections] = {}
         self.screw_frames: list[ScrewFrame] = []
@@ -105,6 +106,8 @@ class Registrar(Node):
             self.site_chunks.append(thinned(self._lift(f), c.site_m))
         if self.dense_on and not self.finished and (f := cap.get(c.dense_sensor)) is not None and f.depth is not None:
             self.joints[cap.capture_id] = list(cap.joints)
+            if cap.calibration:
+                self.rolled.add(cap.capture_id)
             pts = self._lift(f)
             if len(pts) > 1000:
                 self.model.add(cap.capture_id, pts)
@@ -205,8 +208,8 @@ class Registrar(Node):
         self.log(f"self-calibration from {r.screws} screws ({r.sightings} sightings, {r.rejected} dropped): their "
                  f"disagreement {r.residual_before_mm:.2f} -> {r.residual_after_mm:.2f} mm, the frames moved "
                  f"{r.correction_median_mm:.2f} mm (max {r.correction_max_mm:.2f})")
-        return AlongSurface(cal, self.joints, {f.capture_id: np.array(f.centre_m) for f in self.model.frames},
-                            self.config.local.blend_frames)
+        mosaicked = {f.capture_id: np.array(f.centre_m) for f in self.model.frames if f.capture_id not in self.rolled}
+        return AlongSurface(cal, self.joints, mosaicked, self.config.local.blend_frames)
 
     def _mapper(self, lock: np.ndarray, sigma_mm: float, along: AlongSurface | None) -> DefectMapper:
         planes = [(s.normal, s.centroid_m) for s in self.geometry.surfaces] if self.geometry is not None else []

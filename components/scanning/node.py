@@ -154,7 +154,7 @@ class Scanner(StagePlanner):
                 self.plan.append(ViewChoice(v.position, v.rotation @ about_z, list(c.sensors), c.frame,
                                             f"{label} rolled {roll:+.0f} deg (calibration)",
                                             {"patch": v.patch, "backoff": 0, "index": len(self.plan),
-                                             "calibration": True}))
+                                             "calibration": True}, calibration=True))
         self.record = [self._view(i, v, "planned") for i, v in enumerate(self.plan)]
         self._publish_plan()
         return None
@@ -302,7 +302,7 @@ class Scanner(StagePlanner):
                 if note:
                     self._mark(view, "planned", note)
                 return ViewChoice(position, rotation, view.sensors, view.frame, view.label,
-                                  {**view.extra, "backoff": c.backoff_tries}, joints=q)
+                                  {**view.extra, "backoff": c.backoff_tries}, joints=q, calibration=view.calibration)
         aimed = self._aim_at_tile(view)
         self._mark(view, "skipped", "no collision-free IK solution: square, backed off, tilted or turned"
                    + (f"; its parts aimed at by {aimed} views" if aimed else ""))
