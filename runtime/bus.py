@@ -81,6 +81,20 @@ def resolve_endpoints(endpoints: Iterable[str]) -> list[str]:
     return out
 
 
+WAIT_BEFORE_CLOSE_US = 60_000_000
+
+
+_LOGGING = []
+
+
+def _zenoh_errors_to_stderr() -> None:
+    """zenoh's own errors (a transport it closes, a link it loses) on the process's stderr, which
+    the supervisor shows under the node's name: silent, they looked like a node gone quiet."""
+    if not _LOGGING:
+        _LOGGING.append(True)
+        zenoh.init_log_from_env_or("error")
+
+
 def make_config(*, mode: str, listen: list[str], connect: list[str], shared_memory: bool = True) -> zenoh.Config:
     c = zenoh.Config()
     c.insert_json5("mode", json.dumps(mode))
@@ -89,6 +103,11 @@ def make_config(*, mode: str, listen: list[str], connect: list[str], shared_memo
     c.insert_json5("listen/endpoints", json.dumps(listen))
     c.insert_json5("connect/endpoints", json.dumps(connect))
     c.insert_json5("transport/shared_memory/enabled", json.dumps(shared_memory))
+    # a blocking (reliable) message that cannot be queued for this long closes the transport to that
+    # peer, and nothing after it arrives (zenoh's default: 5 s). On 2 cores with two whole missions a
+    # receiver can be that late; seed 7's highlight then never got the registrar's defect map, nor its
+    # heartbeats, for 300 s. A late message is better than a lost link.
+    c.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close", str(WAIT_BEFORE_CLOSE_US))
     return c
 
 
@@ -134,6 +153,7 @@ class Bus:
 
     @classmethod
     def open(cls, config: zenoh.Config, namespace: str, shm_pool_bytes: int = 0) -> "Bus":
+        _zenoh_errors_to_stderr()
         return cls(zenoh.open(config), namespace, shm_pool_bytes)
 
     def publisher(self, topic: str, *, block: bool = True) -> "Publisher":

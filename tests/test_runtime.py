@@ -285,3 +285,12 @@ def test_live_rerun_save(tmp_path):
     rerun = REPO / ".venv" / "bin" / "rerun"
     v = subprocess.run([str(rerun), "rrd", "verify", str(out / "recording.rrd")], capture_output=True, text=True, timeout=60)
     assert v.returncode == 0, v.stdout + v.stderr
+
+
+def test_a_late_receiver_gets_a_minute_before_zenoh_closes_its_link():
+    """zenoh closes the transport to a peer whose queue stays full for ``wait_before_close`` (5 s by
+    default), and the link stays lost: every session here waits a minute."""
+    from runtime.bus import peer_config, router_config
+
+    for config in (peer_config(["tcp/127.0.0.1:7447"]), router_config(["tcp/127.0.0.1:0"])):
+        assert int(config.get_json("transport/link/tx/queue/congestion_control/block/wait_before_close")) == 60_000_000
