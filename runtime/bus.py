@@ -105,8 +105,9 @@ def make_config(*, mode: str, listen: list[str], connect: list[str], shared_memo
     c.insert_json5("transport/shared_memory/enabled", json.dumps(shared_memory))
     # a blocking (reliable) message that cannot be queued for this long closes the transport to that
     # peer, and nothing after it arrives (zenoh's default: 5 s). On 2 cores with two whole missions a
-    # receiver can be that late; seed 7's highlight then never got the registrar's defect map, nor its
-    # heartbeats, for 300 s. A late message is better than a lost link.
+    # receiver can be that late: seed 7's highlight heard nothing more from the registrar, its defect map
+    # nor its heartbeats (all recorded), for 300 s, most likely this (zenoh's own logs were off then).
+    # A late message is better than a lost link.
     c.insert_json5("transport/link/tx/queue/congestion_control/block/wait_before_close", str(WAIT_BEFORE_CLOSE_US))
     return c
 
