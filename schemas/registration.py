@@ -71,9 +71,13 @@ class RobotCalibration(_Strict):
     rejected: int = Field(0, ge=0, description="sightings dropped as outliers")
     residual_before_mm: float = Field(0.0, ge=0, description="rms across-ray disagreement of a screw's sightings, believed poses")
     residual_after_mm: float = Field(0.0, ge=0, description="... with the estimated errors")
+    held_out_before_mm: float | None = Field(None, ge=0, description="the same of screws left out of the "
+                                             "estimate, believed poses (None: too few screws to leave some out)")
+    held_out_after_mm: float | None = Field(None, ge=0, description="... with the errors estimated from the others")
+    applied: bool = Field(True, description="false: the held-out screws did not agree better, the believed poses kept")
     correction_median_mm: float = Field(0.0, ge=0, description="how far the calibration moves the frames' wall points")
     correction_max_mm: float = Field(0.0, ge=0)
-    origins: list[OriginEstimate] = Field(default_factory=list)
+    origins: list[OriginEstimate] = Field(default_factory=list, description="the errors applied (none when not applied)")
 
 
 class RegistrationReport(Message):

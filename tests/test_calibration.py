@@ -107,18 +107,20 @@ def test_screws_seen_from_several_postures_tell_where_along_the_wall_the_frames_
     kin, views = scan
     assert len(views) >= 60
     spec = RobotSpec()
-    before, after = [], []
+    before, after, applied = [], [], []
     for seed in range(12):
         real = Kinematics(xml=real_urdf(draw_errors(spec, seed)))
         sightings, joints = _sightings(kin, real, views, np.random.default_rng(seed))
         cal = self_calibrate(sightings, _screws(sightings), joints, spec)
         assert cal is not None and cal.report.screws >= 30
         assert cal.report.residual_after_mm < cal.report.residual_before_mm
+        applied.append(cal.applied)
         before.append(_along_wall_error(kin, real, views).mean())
         after.append(_along_wall_error(kin, real, views, cal.correction).mean())
     before, after = np.array(before), np.array(after)
     assert after.mean() < 0.7 * before.mean(), (before.round(2), after.round(2))
     assert np.all(after < before + 0.3), (before.round(2), after.round(2))
+    assert sum(applied) >= 9, applied  # the screws left out agree better: the estimate holds beyond its data
     # the along-surface correction of one sighting is its capture's, without the part across the wall
     along = AlongSurface(cal, joints, {c: kin.fk(np.array(q), "d415_optical").translation for c, q in joints.items()})
     cid, p = sightings[0]
@@ -138,6 +140,23 @@ def test_a_perfect_robot_is_not_corrected(scan):
     assert cal is not None
     assert cal.report.correction_max_mm < 0.35, cal.report.correction_max_mm
     assert _along_wall_error(kin, kin, views, cal.correction).max() < 0.35
+
+
+@pytest.mark.parametrize("across_mm", [0.3, 2.0])
+def test_an_estimate_the_screws_left_out_do_not_confirm_is_not_applied(scan, across_mm):
+    """A perfect robot whose sightings are only noise (up to four times what the calibration
+    assumes): fitted, the noise always explains a little of itself; on screws left out of the
+    fit it explains nothing, so the believed poses are kept and nothing is published to correct."""
+    kin, views = scan
+    sightings, joints = _sightings(kin, kin, views, np.random.default_rng(4), across_mm=across_mm, along_mm=3.0)
+    cal = self_calibrate(sightings, _screws(sightings), joints, RobotSpec())
+    r = cal.report
+    assert r.residual_after_mm < r.residual_before_mm  # in-sample it always "helps"
+    assert r.held_out_after_mm > 0.9 * r.held_out_before_mm
+    assert not cal.applied and r.origins == [] and r.correction_max_mm < 1e-6
+    assert np.allclose(cal.correction(joints[sightings[0][0]]), np.eye(4))
+    assert self_calibrate(sightings, _screws(sightings), joints, RobotSpec(),
+                          CalibrationConfig(folds=0)).applied  # unchecked, it would have been
 
 
 def test_too_few_screws_seen_twice_give_no_calibration(scan):

@@ -76,7 +76,7 @@ class Highlighter(StagePlanner):
 
     def on_defects(self, msg: DefectMap) -> None:
         self.defects = [d for d in msg.defects if d.kind in self.config.kinds]
-        self.corrected = Corrected.of(msg.calibration) if msg.calibration is not None else None
+        self.corrected = Corrected.of(msg.calibration) if msg.calibration is not None and msg.calibration.applied else None
 
     def begin(self) -> ViewChoice | None:
         c = self.config

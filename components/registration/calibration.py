@@ -20,6 +20,12 @@ image; ``along_mm`` along it: the stereo depth), ``sigma`` is the spec's size of
 prior a calibrated robot's data sheet states). Sightings then farther than ``outlier`` whitened
 units from their screw are dropped and the problem solved once more. What no sighting can tell
 (the whole site moved alike: the track's placement, most of the base) the prior keeps at zero.
+
+Whether the estimate is applied is decided on screws it was not fitted to (``folds``-fold, by
+screw): each fold's screws are left out, the errors estimated from the others, and the left-out
+screws' sightings judged by how well they then agree. Only when that held-out disagreement falls
+by ``min_held_out_gain`` is the calibration applied; otherwise the believed poses are kept (seed
+11: in-sample 0.73 -> 0.65 mm, but a screw by the corner moved 2.4 -> 5.7 mm from the truth).
 """
 from __future__ import annotations
 
@@ -44,6 +50,9 @@ class CalibrationConfig(BaseModel):
     outlier: float = Field(4.0, gt=0, description="sightings farther from their screw (whitened) are dropped")
     min_screws: int = Field(3, ge=1, description="fewer screws seen twice: nothing is estimated")
     wall_m: float = Field(0.4, gt=0, description="the correction is reported at this distance along the optical axis")
+    folds: int = Field(5, ge=0, description="held-out check: screws left out per fold (0: applied unchecked)")
+    min_held_out_gain: float = Field(0.1, ge=0, lt=1, description="applied only when the left-out screws' "
+                                     "disagreement falls by this share")
 
 
 @dataclass
@@ -53,6 +62,10 @@ class Calibration:
     parameters: OriginParameters
     theta: np.ndarray
     report: RobotCalibration
+
+    @property
+    def applied(self) -> bool:
+        return self.report.applied
 
     def __post_init__(self):
         self._corrected = Corrected(self.parameters.errors(self.theta), self.parameters.frame)
@@ -135,10 +148,15 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
         x = solve(keep)
     theta = x[:K]
     used = [o for o, k in zip(obs, keep) if k]
+    held_before, held_after = _held_out(obs, keep, solve, K, M, config.folds)
+    applied = held_before is None or held_after <= (1 - config.min_held_out_gain) * held_before
     report = RobotCalibration(
         frame=config.frame, screws=len({o.screw for o in used}), sightings=len(used), rejected=int((~keep).sum()),
         residual_before_mm=_across_rms(used, np.zeros(K)), residual_after_mm=_across_rms(used, theta),
-        origins=_estimates(params, theta))
+        held_out_before_mm=held_before, held_out_after_mm=held_after, applied=applied)
+    if not applied:
+        theta = np.zeros(K)
+    report.origins = _estimates(params, theta) if applied else []
     cal = Calibration(params, theta, report)
     moved = []
     for c in cids:
@@ -148,6 +166,24 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
         moved.append(float(np.linalg.norm(C[:3, :3] @ wall + C[:3, 3] - wall) * 1e3))
     report.correction_median_mm, report.correction_max_mm = float(np.median(moved)), float(np.max(moved))
     return cal
+
+
+def _held_out(obs: list[_Sighting], keep: np.ndarray, solve, K: int, M: int,
+              folds: int) -> tuple[float | None, float | None]:
+    """rms across-ray disagreement of each fold's screws, believed and with the errors estimated
+    from the other folds' screws alone (None when there are too few screws to fold)."""
+    if folds < 2 or M < 2 * folds:
+        return None, None
+    before, after = [], []
+    for f in range(folds):
+        out = np.array([o.screw % folds == f for o in obs])
+        theta = solve(keep & ~out)[:K]
+        held = [o for o, k, h in zip(obs, keep, out) if k and h]
+        n = len(held)
+        before.append((_across_rms(held, np.zeros(K)) ** 2, n))
+        after.append((_across_rms(held, theta) ** 2, n))
+    rms = lambda parts: float(np.sqrt(sum(v * n for v, n in parts) / max(sum(n for _, n in parts), 1)))  # noqa: E731
+    return rms(before), rms(after)
 
 
 def _across_rms(obs: list[_Sighting], theta: np.ndarray) -> float:

@@ -207,7 +207,10 @@ class Registrar(Node):
         r = cal.report
         self.log(f"self-calibration from {r.screws} screws ({r.sightings} sightings, {r.rejected} dropped): their "
                  f"disagreement {r.residual_before_mm:.2f} -> {r.residual_after_mm:.2f} mm, the frames moved "
-                 f"{r.correction_median_mm:.2f} mm (max {r.correction_max_mm:.2f})")
+                 f"{r.correction_median_mm:.2f} mm (max {r.correction_max_mm:.2f})"
+                 + ("" if r.held_out_before_mm is None else
+                    f"; screws left out {r.held_out_before_mm:.2f} -> {r.held_out_after_mm:.2f} mm")
+                 + ("" if r.applied else ": not applied, the believed poses kept"))
         mosaicked = {f.capture_id: np.array(f.centre_m) for f in self.model.frames if f.capture_id not in self.rolled}
         return AlongSurface(cal, self.joints, mosaicked, self.config.local.blend_frames)
 
