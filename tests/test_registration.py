@@ -196,3 +196,36 @@ def test_an_anomaly_on_a_bulge_is_placed_at_the_centroid_of_its_points_on_the_wa
     placed = np.array(DefectMapper(model, np.eye(4), 1.0).anomalies(dets, "anomalies")[0].position_m)
     assert np.linalg.norm(at_centroid - truth) > 1.5e-3  # what the test tells apart
     assert np.linalg.norm(placed - truth) < 0.4e-3, (placed - truth) * 1e3
+
+
+def test_a_screw_is_placed_from_one_sighting_per_frame_clear_of_the_images_border():
+    """Seed 11's screw by the inside corner: one frame saw it twice at the image's right edge,
+    6-9 mm off across its ray, and the mean of all sightings put it 5.7 mm from the truth. A
+    frame's sightings of one head are one measurement (its likeliest circle); those within two
+    radii of the border count only when no frame saw the head clear of it."""
+    from components.registration.defects import DefectMapper
+    from schemas.inspection import ScrewDetection, ScrewDetections, ScrewFrame, ScrewSighting
+
+    true = np.array([0.5, 1.597, 0.5])
+
+    def sight(cid, px, off_mm, p=0.99):
+        return ScrewSighting(capture_id=cid, pixel=px, radius_px=8.0, probability=p,
+                             position_m=tuple(true + np.array(off_mm) / 1000))
+
+    def frame(cid, sightings):
+        return ScrewFrame(capture_id=cid, width_px=640, height_px=360, candidates=len(sightings), sightings=sightings)
+
+    frames = [frame("a", [sight("a", (320, 180), (0.4, 0, 0))]),
+              frame("b", [sight("b", (200, 100), (-0.4, 0, 0.2))]),
+              frame("c", [sight("c", (632, 200), (5, 0, -6), 0.97), sight("c", (630, 201), (6, 0, -7.5), 0.99)])]
+    dets = ScrewDetections(screws=[ScrewDetection(id="s0", position_m=tuple(true), position_std_mm=1.0,
+                                                  probability=0.99, sightings=4, accepted=True)])
+    mapper = DefectMapper(LocalModel(), np.eye(4), 1.0, planes=[((0, -1.0, 0), (0.5, 1.6, 0.5))])
+    placed = np.array(mapper.screws(dets, frames, "screws")[0].position_m)
+    assert np.linalg.norm(placed - true) < 0.5e-3, (placed - true) * 1e3  # the clear frames' mean
+    # seen only at the border it still counts, once per frame: that frame's likeliest circle
+    alone = np.array(mapper.screws(dets, frames[2:], "screws")[0].position_m)
+    assert np.allclose(alone, true + np.array([6, 0, -7.5]) / 1000)
+    everything = DefectMapper(LocalModel(), np.eye(4), 1.0, planes=[((0, -1.0, 0), (0.5, 1.6, 0.5))])
+    everything.config = everything.config.model_copy(update={"border_radii": 0.0})
+    assert np.linalg.norm(np.array(everything.screws(dets, frames, "screws")[0].position_m) - true) > 1.5e-3

@@ -24,8 +24,9 @@ units from their screw are dropped and the problem solved once more. What no sig
 Whether the estimate is applied is decided on screws it was not fitted to (``folds``-fold, by
 screw): each fold's screws are left out, the errors estimated from the others, and the left-out
 screws' sightings judged by how well they then agree. Only when that held-out disagreement falls
-by ``min_held_out_gain`` is the calibration applied; otherwise the believed poses are kept (seed
-11: in-sample 0.73 -> 0.65 mm, but a screw by the corner moved 2.4 -> 5.7 mm from the truth).
+by ``min_held_out_gain`` is the calibration applied; otherwise the believed poses are kept (noise
+always explains a little of itself in the fit: seed 11's run, in-sample 0.73 -> 0.65 mm, left out
+0.73 -> 0.69, not applied; seed 7's 1.03 -> 0.67, left out 0.73, applied).
 """
 from __future__ import annotations
 

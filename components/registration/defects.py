@@ -47,6 +47,8 @@ class DefectConfig(BaseModel):
     min_region_mm2: float = Field(2500.0, ge=0, description="smaller not-flat regions are not reported")
     anomaly_sigma_mm: float = Field(0.5, ge=0, description="an anomaly centroid's own spread (1 mm grid)")
     anomaly_samples: int = Field(64, ge=1, description="an anomaly's cells lifted onto the wall for its centroid")
+    border_radii: float = Field(2.0, ge=0, description="a head this many of its radii from the image's edge "
+                                "counts only when no frame saw it clear of that band")
 
 
 def _vec(p) -> tuple[float, float, float]:
@@ -86,15 +88,16 @@ class DefectMapper:
         return float(np.hypot(own_mm, self.lock_sigma_mm))
 
     def screws(self, dets: ScrewDetections, frames: list[ScrewFrame], topic: str) -> list[Defect]:
-        sightings = [(f.capture_id, np.array(s.position_m)) for f in frames for s in f.sightings
-                     if s.position_m is not None]
-        where = np.array([p for _, p in sightings]).reshape(-1, 3)
+        sightings = [(f.capture_id, np.array(s.position_m), s.probability, self._clear(f, s)) for f in frames
+                     for s in f.sightings if s.position_m is not None]
+        where = np.array([p for _, p, _, _ in sightings]).reshape(-1, 3)
         tree = cKDTree(where) if len(where) else None
         out = []
         for s in dets.accepted:
             believed = np.array(s.position_m)
             n = self.normal_at(believed)
             near = tree.query_ball_point(believed, self.config.match_m) if tree is not None else []
+            near = self._sightings_of(sightings, near)
             placed = [self._place(sightings[i][1], self.model.correction(sightings[i][0]), n, sightings[i][0])
                       for i in near]
             pos = np.mean(placed, axis=0) if placed else self._place(believed, normal=n)
@@ -108,6 +111,28 @@ class DefectMapper:
                               normal=None if n is None else _vec(n),
                               state=s.state, size_mm=s.protrusion_mm))
         return out
+
+    def _clear(self, frame: ScrewFrame, s) -> bool:
+        """The head's circle is clear of the image's border band: a head cut by the edge, or in
+        the lens's outermost band, is placed millimetres off across its ray (seed 11: sightings
+        within two radii of the edge 2.8 mm median, 7.7 mm at the 90th percentile; 2.2 / 3.0 mm
+        farther in)."""
+        u, v = s.pixel
+        edge = min(u, frame.width_px - 1 - u, v, frame.height_px - 1 - v)
+        return edge >= self.config.border_radii * s.radius_px
+
+    @staticmethod
+    def _sightings_of(sightings: list[tuple], near: list[int]) -> list[int]:
+        """One sighting per capture (its likeliest: two Hough circles on one head are one
+        measurement), those clear of the border when there are any."""
+        best: dict[str, int] = {}
+        for i in sorted(near):
+            cid = sightings[i][0]
+            if cid not in best or sightings[i][2] > sightings[best[cid]][2]:
+                best[cid] = i
+        chosen = sorted(best.values())
+        clear = [i for i in chosen if sightings[i][3]]
+        return clear or chosen
 
     def anomalies(self, dets: AnomalyDetections, topic: str) -> list[Defect]:
         normals = {g.surface: g.normal for g in dets.grids}
