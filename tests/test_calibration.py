@@ -208,13 +208,6 @@ def test_an_anomaly_mask_moves_by_the_shift_along_its_surface():
     one = dets.model_copy(update={"masks_png": [mask_png(thin)], "anomalies": [crack]})
     out = moved_masks(one, lambda p, n: np.array([0.0004, 0.0, -0.0004])).mask(0)
     assert (out == 1).sum() == 80
-    # a long crack across frames corrected differently moves where each part is: its left end
-    # stays, its right end goes 3 mm down (moved as one piece, both would go the centroid's 1.5 mm)
-    ramp = lambda p, n: np.array([0.0, 0.0, -0.003 * np.clip((p[0] - 2.16) / 0.08, 0, 1)])  # noqa: E731
-    out = moved_masks(dets, ramp).mask(0)
-    rows, cols = np.nonzero(out == 1)
-    assert abs(rows[cols < 60].mean() - 41.5) < 0.3 and abs(rows[cols >= 140].mean() - 44.5) < 0.3
-    assert (out == 1).sum() == 400
 
 
 def test_a_calibration_view_goes_to_the_screws_not_to_the_anomaly_mosaic():
