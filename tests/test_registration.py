@@ -203,7 +203,7 @@ def test_a_screw_is_placed_from_one_sighting_per_frame_clear_of_the_images_borde
     6-9 mm off across its ray, and the mean of all sightings put it 5.7 mm from the truth. A
     frame's sightings of one head are one measurement (its likeliest circle); those within two
     radii of the border count only when no frame saw the head clear of it."""
-    from components.registration.defects import DefectMapper
+    from components.registration.defects import DefectConfig, DefectMapper
     from schemas.inspection import ScrewDetection, ScrewDetections, ScrewFrame, ScrewSighting
 
     true = np.array([0.5, 1.597, 0.5])
@@ -226,6 +226,6 @@ def test_a_screw_is_placed_from_one_sighting_per_frame_clear_of_the_images_borde
     # seen only at the border it still counts, once per frame: that frame's likeliest circle
     alone = np.array(mapper.screws(dets, frames[2:], "screws")[0].position_m)
     assert np.allclose(alone, true + np.array([6, 0, -7.5]) / 1000)
-    everything = DefectMapper(LocalModel(), np.eye(4), 1.0, planes=[((0, -1.0, 0), (0.5, 1.6, 0.5))])
-    everything.config = everything.config.model_copy(update={"border_radii": 0.0})
+    everything = DefectMapper(LocalModel(), np.eye(4), 1.0, DefectConfig(border_radii=0.0),
+                              planes=[((0, -1.0, 0), (0.5, 1.6, 0.5))])
     assert np.linalg.norm(np.array(everything.screws(dets, frames, "screws")[0].position_m) - true) > 1.5e-3

@@ -155,9 +155,10 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
         frame=config.frame, screws=len({o.screw for o in used}), sightings=len(used), rejected=int((~keep).sum()),
         residual_before_mm=_across_rms(used, np.zeros(K)), residual_after_mm=_across_rms(used, theta),
         held_out_before_mm=held_before, held_out_after_mm=held_after, applied=applied)
-    if not applied:
+    if applied:
+        report.origins = _estimates(params, theta)
+    else:
         theta = np.zeros(K)
-    report.origins = _estimates(params, theta) if applied else []
     cal = Calibration(params, theta, report)
     moved = []
     for c in cids:

@@ -26,6 +26,8 @@ Then the world lock (``world_lock``). The uncertainty is the detection's own spr
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.sparse import coo_matrix
@@ -49,6 +51,15 @@ class DefectConfig(BaseModel):
     anomaly_samples: int = Field(64, ge=1, description="an anomaly's cells lifted onto the wall for its centroid")
     border_radii: float = Field(2.0, ge=0, description="a head this many of its radii from the image's edge "
                                 "counts only when no frame saw it clear of that band")
+
+
+class _Seen(NamedTuple):
+    """A screw sighting as the defect map weighs it."""
+
+    capture: str
+    point: np.ndarray  # believed world position
+    probability: float
+    clear: bool  # of the image's border band
 
 
 def _vec(p) -> tuple[float, float, float]:
@@ -88,9 +99,9 @@ class DefectMapper:
         return float(np.hypot(own_mm, self.lock_sigma_mm))
 
     def screws(self, dets: ScrewDetections, frames: list[ScrewFrame], topic: str) -> list[Defect]:
-        sightings = [(f.capture_id, np.array(s.position_m), s.probability, self._clear(f, s)) for f in frames
+        sightings = [_Seen(f.capture_id, np.array(s.position_m), s.probability, self._clear(f, s)) for f in frames
                      for s in f.sightings if s.position_m is not None]
-        where = np.array([p for _, p, _, _ in sightings]).reshape(-1, 3)
+        where = np.array([o.point for o in sightings]).reshape(-1, 3)
         tree = cKDTree(where) if len(where) else None
         out = []
         for s in dets.accepted:
@@ -98,8 +109,8 @@ class DefectMapper:
             n = self.normal_at(believed)
             near = tree.query_ball_point(believed, self.config.match_m) if tree is not None else []
             near = self._sightings_of(sightings, near)
-            placed = [self._place(sightings[i][1], self.model.correction(sightings[i][0]), n, sightings[i][0])
-                      for i in near]
+            placed = [self._place(sightings[i].point, self.model.correction(sightings[i].capture), n,
+                                  sightings[i].capture) for i in near]
             pos = np.mean(placed, axis=0) if placed else self._place(believed, normal=n)
             spread = float(np.linalg.norm(np.std(placed, axis=0)) * 1e3 / np.sqrt(len(placed))) if len(placed) > 1 \
                 else s.position_std_mm
@@ -122,16 +133,16 @@ class DefectMapper:
         return edge >= self.config.border_radii * s.radius_px
 
     @staticmethod
-    def _sightings_of(sightings: list[tuple], near: list[int]) -> list[int]:
+    def _sightings_of(sightings: list[_Seen], near: list[int]) -> list[int]:
         """One sighting per capture (its likeliest: two Hough circles on one head are one
         measurement), those clear of the border when there are any."""
         best: dict[str, int] = {}
         for i in sorted(near):
-            cid = sightings[i][0]
-            if cid not in best or sightings[i][2] > sightings[best[cid]][2]:
+            cid = sightings[i].capture
+            if cid not in best or sightings[i].probability > sightings[best[cid]].probability:
                 best[cid] = i
         chosen = sorted(best.values())
-        clear = [i for i in chosen if sightings[i][3]]
+        clear = [i for i in chosen if sightings[i].clear]
         return clear or chosen
 
     def anomalies(self, dets: AnomalyDetections, topic: str) -> list[Defect]:
