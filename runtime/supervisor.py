@@ -83,8 +83,10 @@ class Supervisor:
 
     def _open_bus(self) -> None:
         connect = list(self.mission.bus.connect) + self.join
+        self.last_lifecycle: dict[str, RawMessage] = {}  # node -> its last lifecycle event (zenoh threads write)
         self.bus = Bus.open(router_config(self.listen, connect, self.mission.bus.shared_memory), self.namespace)
-        self.bus.subscribe("_lifecycle/*", self.kids.on_lifecycle)
+        self.bus.subscribe("_lifecycle/*", self._on_lifecycle)
+        self.bus.queryable("_lifecycle/*", self._last_lifecycle)
         self.bus.subscribe("_heartbeat/*", self.kids.on_heartbeat)
         self.bus.subscribe("_log/*", self._on_log)
         self.clock_codec = Clock.codec()
@@ -92,6 +94,21 @@ class Supervisor:
         self.control = self.bus.publisher("_control")
         self.life_pub = self.bus.publisher("_lifecycle/runtime")
         self._seq = {"_control": 0, "_lifecycle/runtime": 0}
+
+    def _on_lifecycle(self, raw: RawMessage) -> None:
+        try:
+            node = Lifecycle.codec().decode(raw.payload).node
+        except Exception:
+            node = None
+        if node is not None:
+            self.last_lifecycle[node] = RawMessage(raw.topic, raw.payload)
+        self.kids.on_lifecycle(raw)
+
+    def _last_lifecycle(self, topic: str) -> RawMessage | None:
+        """A get on ``_lifecycle/<node>`` answers the last lifecycle event about that node, so a
+        peer that joins late (a viewer, ``qam``'s tools, a test) learns where the run is, as a ROS 2
+        lifecycle node's get_state would tell it; a published event is not repeated."""
+        return self.last_lifecycle.get(topic.split("/", 1)[1])
 
     def _send(self, pub, msg) -> None:
         topic = pub.topic

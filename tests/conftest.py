@@ -146,8 +146,19 @@ class BusWatch:
             return self.counts.get(topic, 0)
 
     def reached(self, node: str, state: str) -> bool:
+        """Heard ``node`` in ``state``, or (joined after it said so) the runtime says it is in it now."""
         with self._lock:
-            return state in self.states.get(node, [])
+            if state in self.states.get(node, []):
+                return True
+        return self.current_state(node) == state
+
+    def current_state(self, node: str) -> str | None:
+        """The runtime's answer to a get of ``node``'s last lifecycle event (None: no answer)."""
+        from runtime.bus import RawMessage
+        from schemas.std import Lifecycle
+
+        got = self.bus.get(f"_lifecycle/{node}", 1.0)
+        return Lifecycle.codec().decode(got.payload).state if isinstance(got, RawMessage) else None
 
     def wait_state(self, node: str, state: str, timeout: float = 60) -> bool:
         return wait_for(lambda: self.reached(node, state), timeout)

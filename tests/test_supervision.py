@@ -184,6 +184,24 @@ def test_frozen_node_is_detected_by_heartbeat(tmp_path, free_port):
     assert not qam_processes_for(out)
 
 
+def test_a_peer_that_joins_a_running_run_learns_each_nodes_state(tmp_path, free_port):
+    """Lifecycle events are published once; one who joins later asks the runtime (a get on
+    ``_lifecycle/<node>``) and hears the last event about each node, not nothing."""
+    mission = write_mission(tmp_path / "m.yaml", ENDLESS + f"bus: {{listen: ['tcp/127.0.0.1:{free_port}']}}\n")
+    proc = qam_bg("run", str(mission), "--out", str(tmp_path / "run"), "--namespace", "late")
+    with BusWatch(f"tcp/127.0.0.1:{free_port}", "late") as early:
+        assert wait_for(lambda: "running" in early.states.get("runtime", []), 60)
+        assert early.wait_count("_heartbeat/scaler", 2, 30)
+        with BusWatch(f"tcp/127.0.0.1:{free_port}", "late") as late:
+            assert wait_for(lambda: late.current_state("runtime") is not None, 10)
+            assert not late.states.get("runtime")  # it heard no event ...
+            assert late.current_state("runtime") == "running"  # ... and knows anyway
+            assert late.current_state("scaler") == early.states["scaler"][-1] == "ready"
+            assert late.current_state("nobody") is None
+    code, _, err = stop(proc)
+    assert code == 143, err
+
+
 def test_a_setup_longer_than_the_heartbeat_timeout_is_not_taken_for_a_hang(tmp_path):
     """Heartbeats start once setup is done; a node that set up for longer than the timeout is alive."""
     proc, out = run_mission(tmp_path, """
