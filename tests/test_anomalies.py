@@ -308,6 +308,60 @@ def test_a_false_patch_the_vote_joined_to_a_stain_is_its_own_candidate(patch_bes
         assert np.array_equal(labels == found[1].label, patch) and found[1].area_mm2 == pytest.approx(patch.sum(), rel=0.03)
 
 
+def _votes_of(frames, h: int = 120, w: int = 200):
+    """A 1 mm surface of ``h`` x ``w`` cells and its votes from ``frames``: (first column it could
+    judge, its optical axis's cell, its flagged cells (bool, h x w), placed share of each)."""
+    from components.anomalies.grid import Surface
+    from components.anomalies.merge import Footprint, SurfaceVotes
+
+    surface = Surface("wall", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0]),
+                      0.001, w, h)
+    votes = SurfaceVotes([surface])
+    rows, cols = np.mgrid[0:h, 0:w]
+    for c0, centre, flagged, placed in frames:
+        hull = np.array([[[c0, 0]], [[w - 1, 0]], [[w - 1, h - 1]], [[c0, h - 1]]], np.int32)
+        cells = np.flatnonzero(flagged.ravel())
+        votes.footprints[0].append(Footprint(hull, centre, cells, np.ones(len(cells)), np.ones(len(cells), bool), 1.0,
+                                             np.full(len(cells), placed)))
+        votes.seen[0] += (cols >= c0).ravel().astype(np.uint16)
+        votes.hits[0] += flagged.ravel().astype(np.uint16)
+        votes.frames += 1
+    return votes.result()
+
+
+@pytest.mark.parametrize("placed", [0.0, 1.0])
+def test_a_lone_frames_flag_on_pixels_it_placed_on_the_wall_by_assumption_is_no_defect(placed):
+    """One frame flags a 30 x 30 mm patch; where its pixels had no measured depth (the stereo's
+    holes, the D415's left band: filled from the wall's plane, and past a wall's free end that
+    lays the background onto it) its 2-D vote still makes the candidate, but it has no say on
+    whether it is a defect (seed 11's false 'discoloration' past wall_a's end). Its twin, the same
+    flag on measured depth: a lone frame under an even light is a defect (Bel 0.57 > 0.43)."""
+    rows, cols = np.mgrid[0:120, 0:200]
+    patch = (np.abs(rows - 60) < 15) & (np.abs(cols - 100) < 15)
+    result = _votes_of([(0, (60.0, 100.0), patch, placed)])
+    assert len(result.anomalies) == 1
+    a = result.anomalies[0]
+    assert a.accepted == (placed == 1.0)
+    assert a.belief == (pytest.approx(0.6 * 0.9 / 0.94) if placed else 0.0)
+
+
+@pytest.mark.parametrize("judged_from, accepted", [(156, True), (84, False)])
+def test_a_frame_that_judged_less_of_a_crack_than_it_could_flag_does_not_outvote_one_that_saw_it_whole(judged_from,
+                                                                                                      accepted):
+    """A crack 3 x 160 mm (480 mm²): one frame sees it whole and flags it; another judged only its
+    end (from column 156: 72 mm², under the detector's 150 mm² least region, so it could not have
+    flagged it there) and did not: its "clear" counts 72/150 of its say, and the crack is a defect
+    (seed 11's crack_00, 351 mm², rejected at Bel 0.498 by a frame that judged 15 % of it). The twin:
+    the other frame judged 60 % of it (288 mm², enough to flag) and said clear: no defect."""
+    rows, cols = np.mgrid[0:120, 0:200]
+    crack = (np.abs(rows - 60) <= 1) & (cols >= 20) & (cols < 180)
+    result = _votes_of([(0, (60.0, 100.0), crack, 1.0), (judged_from, (60.0, 400.0), np.zeros_like(crack), 1.0)])
+    assert len(result.anomalies) == 1
+    a = result.anomalies[0]
+    assert a.kind == "crack" and a.sources == 3
+    assert a.accepted == accepted
+
+
 # seed 7's work light of the close scan's frame that showed it (rounded)
 JOINT_LIGHT = Light((1.18, 0.20, 2.67), 0.83, 0.14, 5990.0)
 
@@ -394,6 +448,34 @@ def test_the_stereos_filled_holes_are_no_3d_evidence():
     assert np.isnan(r[:, :145]).all() and judged.mean() > 0.5 and np.abs(r[judged]).max() < 2.0
     with_fill = depth_residual(fused, K, ReliefConfig())
     assert np.nanmax(np.abs(with_fill[:, 125:200])) > 2.0
+
+
+def test_finder_readings_off_by_their_chains_tilt_the_plane_correction_and_the_pipeline_lifts_by_the_stereo():
+    """Three finder readings near the image's centre, off by what their believed chains put on them
+    (seed 11's finders, steady over the run: +1.6, +0.7, -1.0 mm), on an exactly measured wall.
+    A plane through their differences tilts the depth by more than 4 mm at the image's edge; an
+    offset moves it all by their median; "none" (the anomaly pipeline's choice: measured on four
+    runs, ``evaluate.depth``) keeps the stereo as measured and fills its holes from the stereo's
+    own plane."""
+    from components.anomalies.pipeline import PipelineConfig
+    from components.sensing.depth import fused_depth
+    from schemas.robot import LaserRanges
+
+    K = np.array([[462.0, 0, 320], [0, 462.0, 180], [0, 0, 1]])
+    stereo = np.full((360, 640), 0.38)
+    stereo[:, :145] = np.nan  # the D415's left band
+    spots, errors = [(320, 73), (320, 287), (260, 180)], [0.0016, 0.0007, -0.0010]
+    points = [0.38 * np.linalg.inv(K) @ np.array([u, v, 1.0]) for u, v in spots]
+    ranges = LaserRanges(names=["lrf_0", "lrf_1", "lrf_2"], origins_m=[(0.0, 0.0, 0.0)] * 3,
+                         directions=[tuple(p / np.linalg.norm(p)) for p in points],
+                         distances_m=[float(np.linalg.norm(p)) + e for p, e in zip(points, errors)])
+    depth = {mode: fused_depth(stereo, K, np.zeros(5), np.eye(4), ranges, 0.5, mode) for mode in ("plane", "offset", "none")}
+    assert all(n == 3 for _, n in depth.values())
+    plane, offset, none = (depth[m][0] for m in ("plane", "offset", "none"))
+    assert np.abs(plane[:, 600:] - 0.38).max() > 0.004
+    assert np.allclose(offset[:, 145:], 0.38 + 0.0007, atol=2e-4)
+    assert np.array_equal(none[:, 145:], stereo[:, 145:]) and np.allclose(none[:, :145], 0.38, atol=1e-6)
+    assert PipelineConfig().finder_correction == "none"
 
 
 def test_frames_a_millimetre_apart_are_aligned_before_they_vote_so_a_thin_crack_keeps_its_length():

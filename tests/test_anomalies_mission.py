@@ -40,7 +40,7 @@ def test_every_close_frame_is_seen_and_the_stage_reports(anomalies_run):
     frames = messages(anomalies_run, "anomalies/frame")
     captures = messages(anomalies_run, "sim/captures")
     assert len(frames) == len(captures) >= 12
-    assert all(f["finder_readings"] >= 1 for f in frames)  # the lasers corrected every frame's depth
+    assert all(f["finder_readings"] >= 1 for f in frames)  # the finders met the wall in every frame's view
     result = messages(anomalies_run, "anomalies/anomalies")
     assert len(result) == 1 and result[0]["frames"] == len(frames)
     summary = {s["stage"]: s for s in messages(anomalies_run, "sequencer/summary")}

@@ -39,6 +39,14 @@ class Footprint:
     flagged_mm2: np.ndarray  # per such cell: the wall area of its flagged pixels
     majority: np.ndarray  # per such cell: most of its pixels flagged (the cell is the anomaly's)
     reliability: float  # of its 2-D evidence (its light)
+    placed: np.ndarray | None = None  # per such cell: share of its flagged pixels whose depth was measured
+
+    def placed_share(self, cells: np.ndarray) -> float:
+        """Of its flagged cells among ``cells``, the share it placed by measured depth (1: all)."""
+        if self.placed is None:
+            return 1.0
+        at = np.isin(self.flagged, cells)
+        return float(self.placed[at].mean()) if at.any() else 1.0
 
     def sees(self, row: float, col: float) -> bool:
         return cv2.pointPolygonTest(self.hull, (float(col), float(row)), False) >= 0
@@ -75,11 +83,14 @@ class SurfaceVotes:
 
     def add(self, mask: np.ndarray, valid: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray,
             world_from_camera: np.ndarray, reliability: float = 1.0, coverage: np.ndarray | None = None,
-            residual_mm: np.ndarray | None = None) -> None:
+            residual_mm: np.ndarray | None = None, measured: np.ndarray | None = None) -> None:
         """One frame: its wall pixels (``valid``, their ``depth`` the fused one) and, among them,
-        its anomaly pixels (``mask``; ``coverage``: how much of each the anomaly covers, for areas)."""
+        its anomaly pixels (``mask``; ``coverage``: how much of each the anomaly covers, for areas).
+        ``measured``: the pixels whose depth the sensor measured (the rest were filled from the
+        wall's plane: placed on the wall by assumption)."""
         points, pixel = lift_pixels(depth, K, D, world_from_camera, valid)
         flagged = mask.ravel()[pixel]
+        by_depth = measured.ravel()[pixel] if measured is not None else np.ones(len(pixel), bool)
         cover = (coverage if coverage is not None else mask).ravel()[pixel].astype(np.float64)
         residual = residual_mm.ravel()[pixel] if residual_mm is not None else np.full(len(pixel), np.nan)
         # near the edge of what a frame saw, an anomaly is cut and its edges do not close: a frame
@@ -128,7 +139,10 @@ class SurfaceVotes:
             partly = cover[idx] > 0
             area_in = np.bincount(cell[partly], weights=footprint_mm2[partly], minlength=size)
             cells = np.flatnonzero(flagged_in | (area_in > 0))
-            self.footprints[k].append(Footprint(hull, centre, cells, area_in[cells], hit[cells], float(reliability)))
+            placed_in = np.bincount(cell[on & by_depth[idx]], minlength=size)
+            placed = np.where(flagged_in[cells] > 0, placed_in[cells] / np.maximum(flagged_in[cells], 1), 1.0)
+            self.footprints[k].append(Footprint(hull, centre, cells, area_in[cells], hit[cells], float(reliability),
+                                                placed))
 
     @staticmethod
     def _centre(surface: Surface, world_from_camera: np.ndarray) -> tuple[float, float]:
@@ -164,7 +178,7 @@ class SurfaceVotes:
                     label = int(out.max()) + 1
                     out[region & (out == 0)] = label
                     anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
-                                                    self._evidence(k, surface, region, raised)))
+                                                    self._evidence(k, surface, region, area, raised)))
             grids.append(surface.grid())
             masks.append(mask_png(out))
             seen_out.append(mask_png((seen > 0).astype(np.uint8)))
@@ -193,20 +207,34 @@ class SurfaceVotes:
         return relief_map(self.residual_sum[k].reshape(s.height, s.width), self.residual_count[k].reshape(s.height, s.width),
                           s.px_m * 1000, self.relief_config)
 
-    def _evidence(self, k: int, surface: Surface, region: np.ndarray, raised: np.ndarray) -> dict:
+    def _evidence(self, k: int, surface: Surface, region: np.ndarray, area_mm2: float, raised: np.ndarray) -> dict:
         """The candidate's sources, fused (see ``fusion``): every frame that could judge part of it,
         by the share it flagged of what it judged, its say discounted by how much of the candidate
         that part is (``fusion.view_weight``: a stain cut by every frame's edge is a quarter in each
         of four frames, and four quarters say as much as one frame seeing it whole), and the
-        relief over it."""
+        relief over it. Two more discounts, for what a frame could not know:
+        - its "defect" by the share of its flagged pixels there it placed by measured depth: the
+          rest (the stereo's holes, the D415's left band) lie on the wall's plane by assumption,
+          and where the wall ends the background beyond it is lifted onto it (seed 11: a lone
+          frame's beige triangle past wall_a's free end, a 457 mm² "discoloration", Bel 0.57);
+        - its "clear" by how much of the detector's least area (``min_area_mm2``) the part it judged
+          is: a piece smaller than that is not flagged even where it is an anomaly (seed 11's
+          crack_00: a frame that judged 15 % of it, 53 mm², outvoted the one frame seeing it whole)."""
         cells = np.flatnonzero(region.ravel())
         rows, cols = np.divmod(cells, surface.width)
         frames = []
         for f in self.footprints[k]:
             judged = f.judges(rows, cols)
             weight = view_weight(judged.sum() / len(cells), self.fusion)
-            if weight > 0:
-                frames.append((float(np.isin(cells[judged], f.flagged).mean()), f.reliability * weight))
+            if weight <= 0:
+                continue
+            share = float(np.isin(cells[judged], f.flagged).mean())
+            if share >= self.fusion.flagged_share:
+                knew = f.placed_share(cells)
+            else:
+                knew = min(1.0, area_mm2 * judged.mean() / self.min_area_mm2) if self.min_area_mm2 > 0 else 1.0
+            if knew > 0:
+                frames.append((share, f.reliability * weight * knew))
         relief_share = float(raised.ravel()[cells].mean())
         m, conflict, accepted = fuse(frames, relief_share, self.fusion)
         return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,

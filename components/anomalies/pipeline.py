@@ -15,7 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from components.anomalies.edges import EdgeConfig, Regions, detect
 from components.anomalies.fusion import FusionConfig
 from components.anomalies.relief import ReliefConfig, depth_residual
-from components.sensing.depth import fused_depth
+from components.sensing.depth import Correction, fused_depth
 from components.anomalies.creases import creases, steps
 from components.anomalies.grid import Surface
 from components.anomalies.merge import SurfaceVotes
@@ -35,6 +35,9 @@ class PipelineConfig(BaseModel):
                             "on it (bulges reach 3 cm)")
     vote: float = Field(0.5, gt=0, le=1, description="a cell is a candidate where this share of its frames flagged it")
     crack_width_mm: float = Field(12.0, gt=0, description="an anomaly thinner on average is a crack")
+    finder_correction: Correction = Field("none", description="how the laser finders' readings correct the "
+                                          "stereo depth the frames' pixels are lifted by (plane, offset, none); "
+                                          "measured in the README: none places them best at the close scan's standoff")
     align_m: float = Field(0.003, ge=0, description="each frame's flagged cells of a candidate may move this far "
                            "(whole cells) to lie best on the other frames' vote (0: not moved)")
 
@@ -50,12 +53,13 @@ class AnomalyPipeline:
     def add(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
             ranges: LaserRanges | None = None) -> tuple[Regions, np.ndarray, int]:
         """One frame: (its regions, its fused depth, the finder readings used)."""
-        fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m)
+        fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m,
+                                      self.config.finder_correction)
         off_wall = creases(fused, K)
         regions = detect(rgb, fused, K, self.config.edges, exclude=off_wall)
         residual = self.residual(depth, fused, K)
         self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
-                       regions.coverage, residual)
+                       regions.coverage, residual, measured=np.isfinite(depth) & (depth > 0))
         return regions, fused, readings
 
     def residual(self, stereo: np.ndarray, fused: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -58,7 +58,7 @@ class ScrewDetector(Node):
         finders = cap.get("lrf")
         if finders is not None and finders.ranges is not None:  # stereo reads short: the finders correct it
             depth, _ = fused_depth(depth, f.K(), f.distortion(), f.pose, finders.ranges, 1.5 * self.config.max_range_m,
-                                   plane=False)
+                                   correction="offset")
         candidates, sightings = self.detector.detect(cap.capture_id, rgb, depth, f.K(), f.distortion(), f.pose)
         self.frames += 1
         header = Header(stamp_ns=cap.header.stamp_ns, frame_id=f.frame_id)

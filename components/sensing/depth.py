@@ -1,15 +1,20 @@
-"""Stereo depth corrected by the laser range finders: what every D415 detector starts from.
+"""The D415's depth as the detectors use it: stereo, hole-filled, optionally corrected by the laser
+range finders.
 
-Stereo depth is dense but biased (the sim's D415 reads ~1-2 mm short at 0.5 m, as a real one's
-depth scale is off by its calibration) and holed where the board has no texture; the finders' few
-readings are exact to half a millimetre but sparse (paper Sec. II-B, after Huber and Kanade 2011:
-lidar into stereo). ``fused_depth``: each finder's reading is projected into the D415 image
-through the believed poses, the stereo depth there is compared with it, and the difference (a
-plane in the image with three or more readings, an offset with fewer) is added to the stereo
-depth; holes in it are filled from the plane through the corrected depth (a wall is locally flat).
+Stereo depth is dense, noisy and holed where the board has no texture (and in the D415's left
+band); a real unit's may be biased by its depth-scale calibration. The finders' few readings are
+exact to half a millimetre along their beams but reach the D415's image only through the believed
+poses of both sensors (paper Sec. II-B, after Huber and Kanade 2011: lidar into stereo).
+``fused_depth``: each finder's reading is projected into the image, the stereo there compared with
+it, and the differences (``correction``: a plane in the image through three or more, their median
+offset, or none) added to the stereo; holes are filled from the plane through the result (a wall
+is locally flat). Which correction places pixels best is measured (``evaluate.depth``, README:
+on the recorded runs the finders' chains err more than the stereo at the close scan's standoff).
 Written here: no library does the finder-to-stereo correction.
 """
 from __future__ import annotations
+
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -35,12 +40,16 @@ def finder_pixels(ranges: LaserRanges, world_from_camera: np.ndarray, K: np.ndar
     return px.reshape(-1, 2), cam[:, 2]
 
 
+Correction = Literal["plane", "offset", "none"]
+
+
 def fused_depth(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
-                ranges: LaserRanges | None, max_depth_m: float = 0.5, plane: bool = True) -> tuple[np.ndarray, int]:
-    """(stereo depth corrected by the finders and hole-filled, readings used). ``plane`` False: the
-    correction is one offset (the readings' median difference) even with three readings: far from
-    the finders' spots (a screw at the image's edge) a plane through three readings extrapolates
-    their noise."""
+                ranges: LaserRanges | None, max_depth_m: float = 0.5,
+                correction: Correction = "plane") -> tuple[np.ndarray, int]:
+    """(stereo depth corrected by the finders and hole-filled, readings used). ``correction``:
+    "plane" through three or more readings' differences; "offset", their median difference even
+    with three (far from the finders' spots, near the image's edge, a plane through three readings
+    extrapolates their errors); "none", the stereo as measured (the readings are still counted)."""
     h, w = depth.shape
     valid = np.isfinite(depth) & (depth > 0) & (depth <= max_depth_m)
     out = np.where(valid, depth, 0.0).astype(np.float64)
@@ -54,7 +63,9 @@ def fused_depth(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_came
             win = win[win > 0]
             if len(win) >= 5:
                 used.append((u, v, zl - float(np.median(win))))
-    if len(used) >= 3 and plane:
+    if correction == "none":
+        coef = np.zeros(3)
+    elif len(used) >= 3 and correction == "plane":
         A = np.array([[1.0, u, v] for u, v, _ in used])
         coef = np.linalg.lstsq(A, np.array([d for *_, d in used]), rcond=None)[0]
     elif used:
