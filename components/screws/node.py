@@ -17,7 +17,7 @@ from components.screws.detect import FrameDetector
 from components.screws.hough import HoughConfig
 from components.screws.merge import ScrewMerger
 from components.screws.model import WEIGHTS_DIR
-from components.sensing.depth import fused_depth
+from components.sensing.depth import Correction, fused_depth
 from runtime.node import Node, NodeConfig
 from schemas.capture import Capture
 from schemas.header import Header
@@ -36,6 +36,8 @@ class ScrewDetector(Node):
         merge_m: float = Field(0.015, gt=0, description="sightings closer than this are one screw")
         max_range_m: float = Field(1.0, gt=0, description="frames whose median depth is farther are not used "
                                    "(a screw head is a few pixels there: the paper's screw standoff)")
+        finder_correction: Correction = Field("offset", description="how the laser finders' readings correct the "
+                                              "stereo depth the sightings are lifted by (plane, offset, none)")
 
     inputs = {"capture": Capture}
     bundle_sensors = {"capture": frozenset({"d415", "lrf"})}  # not the Kinect frames of exploration
@@ -56,9 +58,9 @@ class ScrewDetector(Node):
         if not len(valid) or float(np.median(valid)) > self.config.max_range_m:
             return
         finders = cap.get("lrf")
-        if finders is not None and finders.ranges is not None:  # stereo reads short: the finders correct it
+        if finders is not None and finders.ranges is not None:
             depth, _ = fused_depth(depth, f.K(), f.distortion(), f.pose, finders.ranges, 1.5 * self.config.max_range_m,
-                                   correction="offset")
+                                   self.config.finder_correction)
         candidates, sightings = self.detector.detect(cap.capture_id, rgb, depth, f.K(), f.distortion(), f.pose)
         self.frames += 1
         header = Header(stamp_ns=cap.header.stamp_ns, frame_id=f.frame_id)
