@@ -215,8 +215,7 @@ class SurfaceVotes:
         relief over it. Two more discounts, for what a frame could not know:
         - its "defect" by the share of its flagged pixels there it placed by measured depth: the
           rest (the stereo's holes, the D415's left band) lie on the wall's plane by assumption,
-          and where the wall ends the background beyond it is lifted onto it (seed 11: a lone
-          frame's beige triangle past wall_a's free end, a 457 mm² "discoloration", Bel 0.57);
+          and where the wall ends in them the background beyond it is lifted onto that plane;
         - its "clear" by how much of the detector's least area (``min_area_mm2``) the part it judged
           is: a piece smaller than that is not flagged even where it is an anomaly (seed 11's
           crack_00: a frame that judged 15 % of it, 53 mm², outvoted the one frame seeing it whole)."""
