@@ -334,7 +334,7 @@ def test_a_lone_frames_flag_on_pixels_it_placed_on_the_wall_by_assumption_is_no_
     """One frame flags a 30 x 30 mm patch; where its pixels had no measured depth (the stereo's
     holes, the D415's left band: filled from the wall's plane, and past a wall's free end that
     lays the background onto it) its 2-D vote still makes the candidate, but it has no say on
-    whether it is a defect (seed 11's false 'discoloration' past wall_a's end). Its twin, the same
+    whether it is a defect. Its twin, the same
     flag on measured depth: a lone frame under an even light is a defect (Bel 0.57 > 0.43)."""
     rows, cols = np.mgrid[0:120, 0:200]
     patch = (np.abs(rows - 60) < 15) & (np.abs(cols - 100) < 15)
