@@ -199,19 +199,33 @@ class Bus:
 
         self._subscribers.append(self.session.declare_subscriber(key_for(ns, topic_expr), on_sample))
 
-    def queryable(self, topic_expr: str, answer: Callable[[str], "RawMessage | str | None"]) -> None:
+    def queryable(self, topic_expr: str, answer: Callable[[str], "RawMessage | list[RawMessage] | str | None"]) -> None:
         """Answer gets on ``topic_expr``: ``answer(topic)`` gives a message (replied with its
-        head as attachment), an error text, or None (no reply). Runs on zenoh threads."""
+        head as attachment), several (a get on a wildcard: each replied under its own topic), an
+        error text, or None (no reply). Runs on zenoh threads."""
         ns = self.namespace
 
         def on_query(query) -> None:
             got = answer(topic_of(ns, str(query.key_expr)))
             if isinstance(got, RawMessage):
                 query.reply(query.key_expr, got.body, attachment=got.head or None)
+            elif isinstance(got, list):
+                for raw in got:
+                    query.reply(key_for(ns, raw.topic), raw.body, attachment=raw.head or None)
             elif isinstance(got, str):
                 query.reply_err(got.encode())
 
         self._subscribers.append(self.session.declare_queryable(key_for(ns, topic_expr), on_query))
+
+    def get_all(self, topic_expr: str, timeout_s: float) -> "list[RawMessage]":
+        """Every answer to a get on ``topic_expr`` (a wildcard: one per topic), errors left out."""
+        out = []
+        for reply in self.session.get(key_for(self.namespace, topic_expr), timeout=timeout_s):
+            if reply.ok is not None:
+                att = reply.ok.attachment
+                out.append(RawMessage(topic_of(self.namespace, str(reply.ok.key_expr)), reply.ok.payload.to_bytes(),
+                                      att.to_bytes() if att is not None else b""))
+        return out
 
     def get(self, topic: str, timeout_s: float) -> "RawMessage | str | None":
         """The first answer of a queryable on ``topic``: a message, an error text, or None when

@@ -135,6 +135,31 @@ def info(recording: Path = typer.Argument(..., help="recording (.mcap or run fol
 
 
 @app.command()
+def status(run_dir: Path = typer.Argument(..., help="the folder of a run that is going on"),
+           connect: list[str] = typer.Option([], "--connect", help="zenoh endpoint(s) (default: where the run listens)"),
+           namespace: Optional[str] = typer.Option(None, "--namespace", help="bus namespace (default: the run folder's name)"),
+           timeout: float = typer.Option(3.0, "--timeout", help="seconds to wait for the runtime's answer")) -> None:
+    """A live run's nodes and the state each is in (asked of its runtime); exits 1 when no run answers."""
+    from rich.console import Console as RichConsole
+    from rich.table import Table
+
+    from runtime.rundir import namespace_for
+    from runtime.status import live_states, run_endpoints
+
+    endpoints = list(connect) or run_endpoints(run_dir)
+    ns = namespace or namespace_for(run_dir)
+    states = live_states(endpoints, ns, timeout)
+    if not states:
+        raise QamError(f"no run answers on {', '.join(endpoints)} in namespace {ns!r} (has it ended, or not started?)")
+    table = Table(title=f"run {ns} on {endpoints[0]}")
+    for col in ("node", "state", "incarnation", "exit", "detail"):
+        table.add_column(col)
+    for ev in states:
+        table.add_row(ev.node, ev.state, str(ev.incarnation), "" if ev.exit_code is None else str(ev.exit_code), ev.detail)
+    RichConsole(highlight=False).print(table)
+
+
+@app.command()
 def replay(recording: Path = typer.Argument(..., help="recording (.mcap or run folder)"),
            verify: bool = typer.Option(False, "--verify", help="re-run nodes on the recorded inputs and compare outputs"),
            nodes: Optional[str] = typer.Argument(None, help="with --verify: NODE[,NODE…] (default: every processing node)"),

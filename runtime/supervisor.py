@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import signal
 import socket
+import threading
 import time
 from pathlib import Path
 
@@ -83,7 +84,8 @@ class Supervisor:
 
     def _open_bus(self) -> None:
         connect = list(self.mission.bus.connect) + self.join
-        self.last_lifecycle: dict[str, RawMessage] = {}  # node -> its last lifecycle event (zenoh threads write)
+        self.last_lifecycle: dict[str, RawMessage] = {}  # node -> its last lifecycle event (zenoh threads)
+        self.last_lifecycle_lock = threading.Lock()
         self.bus = Bus.open(router_config(self.listen, connect, self.mission.bus.shared_memory), self.namespace)
         self.bus.subscribe("_lifecycle/*", self._on_lifecycle)
         self.bus.queryable("_lifecycle/*", self._last_lifecycle)
@@ -101,14 +103,20 @@ class Supervisor:
         except Exception:
             node = None
         if node is not None:
-            self.last_lifecycle[node] = RawMessage(raw.topic, raw.payload)
+            with self.last_lifecycle_lock:
+                self.last_lifecycle[node] = RawMessage(f"_lifecycle/{node}", raw.payload)
         self.kids.on_lifecycle(raw)
 
-    def _last_lifecycle(self, topic: str) -> RawMessage | None:
+    def _last_lifecycle(self, topic: str) -> RawMessage | list[RawMessage] | None:
         """A get on ``_lifecycle/<node>`` answers the last lifecycle event about that node, so a
-        peer that joins late (a viewer, ``qam``'s tools, a test) learns where the run is, as a ROS 2
-        lifecycle node's get_state would tell it; a published event is not repeated."""
-        return self.last_lifecycle.get(topic.split("/", 1)[1])
+        peer that joins late (``qam status``, a viewer, a test) learns where the run is, as a ROS 2
+        lifecycle node's get_state would tell it; a published event is not repeated. A get on
+        ``_lifecycle/*`` answers every node's, each under its own topic."""
+        node = topic.split("/", 1)[1]
+        with self.last_lifecycle_lock:
+            if "*" in node:
+                return [self.last_lifecycle[n] for n in sorted(self.last_lifecycle)]
+            return self.last_lifecycle.get(node)
 
     def _send(self, pub, msg) -> None:
         topic = pub.topic

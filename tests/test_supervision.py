@@ -186,7 +186,8 @@ def test_frozen_node_is_detected_by_heartbeat(tmp_path, free_port):
 
 def test_a_peer_that_joins_a_running_run_learns_each_nodes_state(tmp_path, free_port):
     """Lifecycle events are published once; one who joins later asks the runtime (a get on
-    ``_lifecycle/<node>``) and hears the last event about each node, not nothing."""
+    ``_lifecycle/<node>``) and hears the last event about each node, not nothing; ``qam status``
+    asks for all of them (``_lifecycle/*``), and says so clearly when the run is gone."""
     mission = write_mission(tmp_path / "m.yaml", ENDLESS + f"bus: {{listen: ['tcp/127.0.0.1:{free_port}']}}\n")
     proc = qam_bg("run", str(mission), "--out", str(tmp_path / "run"), "--namespace", "late")
     with BusWatch(f"tcp/127.0.0.1:{free_port}", "late") as early:
@@ -198,8 +199,15 @@ def test_a_peer_that_joins_a_running_run_learns_each_nodes_state(tmp_path, free_
             assert late.current_state("runtime") == "running"  # ... and knows anyway
             assert late.current_state("scaler") == early.states["scaler"][-1] == "ready"
             assert late.current_state("nobody") is None
+        shown = qam("status", str(tmp_path / "run"), "--namespace", "late")  # where it listens: from the run folder
+        assert shown.returncode == 0, shown.stderr
+        rows = {line.split("│")[1].strip(): line.split("│")[2].strip() for line in shown.stdout.splitlines()
+                if line.count("│") >= 5}
+        assert rows.get("runtime") == "running" and rows.get("scaler") == "ready" and "counter" in rows, shown.stdout
     code, _, err = stop(proc)
     assert code == 143, err
+    gone = qam("status", str(tmp_path / "run"), "--namespace", "late", "--timeout", "1")
+    assert gone.returncode != 0 and "no run answers" in gone.stderr and "Traceback" not in gone.stderr, gone.stderr
 
 
 def test_a_setup_longer_than_the_heartbeat_timeout_is_not_taken_for_a_hang(tmp_path):
