@@ -139,7 +139,7 @@ def status(run_dir: Path = typer.Argument(..., help="the folder of a run that is
            connect: list[str] = typer.Option([], "--connect", help="zenoh endpoint(s) (default: where the run listens)"),
            namespace: Optional[str] = typer.Option(None, "--namespace", help="bus namespace (default: the run folder's name)"),
            timeout: float = typer.Option(3.0, "--timeout", help="seconds to wait for the runtime's answer")) -> None:
-    """A live run's nodes and the state each is in (asked of its runtime); exits 1 when no run answers."""
+    """A live run's nodes and the state each is in (asked of its runtime); exit 2 when no run answers."""
     from rich.console import Console as RichConsole
     from rich.table import Table
 
