@@ -16,13 +16,13 @@ import json
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from components.evaluate.run_scene import run_scene
 from components.sensing.depth import fused_depth
 from components.sim.render import Raycaster
 from runtime.bundles import recorded_captures
 from runtime.recording import Recording
+from schemas.capture import pose_matrix
 from schemas.robot import CaptureTruth
 
 MODES = ("plane", "offset", "none")
@@ -33,9 +33,7 @@ def _true_poses(rec: Recording, sensor: str) -> dict[str, np.ndarray]:
     for m in rec.messages(topics=["sim/_truth/captures"]):
         t = CaptureTruth.codec().decode(m.data)
         if t.sensor == sensor:
-            T = np.eye(4)
-            T[:3, :3], T[:3, 3] = Rotation.from_quat(t.orientation_xyzw).as_matrix(), t.position_m
-            poses[t.capture_id] = T
+            poses[t.capture_id] = pose_matrix(t.position_m, t.orientation_xyzw)
     return poses
 
 
@@ -63,7 +61,8 @@ def depth_errors(run_dir: Path, stage: str = "close_scan", sensor: str = "d415",
             z_true = t / lengths
             ui, vi = u.astype(int), v.astype(int)
             on_wall = np.isfinite(z_true) & (z_true <= max_depth_m) & np.isfinite(stereo[vi, ui]) & (stereo[vi, ui] > 0)
-            ranges = cap.get(finders).ranges if cap.get(finders) is not None else None
+            lrf = cap.get(finders)
+            ranges = lrf.ranges if lrf is not None else None
             frames += 1
             for mode in MODES:
                 depth, _ = fused_depth(stereo, K, f.distortion(), f.pose, ranges, max_depth_m, mode)
