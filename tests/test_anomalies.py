@@ -271,46 +271,10 @@ def test_a_walls_edge_its_flying_pixels_and_a_step_across_the_frame_corner_give_
     assert not off[head].any() and kept[180, 300] == pytest.approx(4.0, abs=0.8)
 
 
-@pytest.mark.parametrize("patch_beside", [True, False])
-def test_a_false_patch_the_vote_joined_to_a_stain_is_its_own_candidate(patch_beside):
-    """Two frames over a 200 x 120 mm stretch of wall: both flag a stain and a patch 40 mm to its
-    right; the far-off frame also flags the cells between them, so the plain vote joins the two.
-    The blend (the nearer frame weighs more) drops the bridge, and the patch is then a candidate
-    of its own: the stain keeps its own cells, area and centroid (seed 3's discoloration_00 was
-    shifted 12 mm by such a triangle). Without the patch there is one candidate, the stain."""
-    from components.anomalies.grid import Surface
-    from components.anomalies.merge import Footprint, SurfaceVotes
-
-    h, w = 120, 200
-    surface = Surface("wall", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0]),
-                      0.001, w, h)
-    votes = SurfaceVotes([surface])
-    rows, cols = np.mgrid[0:h, 0:w]
-    stain = (rows - 60) ** 2 + (cols - 60) ** 2 <= 25 ** 2
-    patch = (np.abs(rows - 60) <= 10) & (cols >= 125) & (cols <= 150) & patch_beside
-    bridge = (np.abs(rows - 60) <= 2) & (cols > 80) & (cols < 125) & patch_beside
-    hull = np.array([[[0, 0]], [[w - 1, 0]], [[w - 1, h - 1]], [[0, h - 1]]], np.int32)
-    for centre, flagged in (((60.0, 60.0), stain | patch), ((60.0, 400.0), stain | patch | bridge)):
-        cells = np.flatnonzero(flagged.ravel())
-        votes.footprints[0].append(Footprint(hull, centre, cells, np.ones(len(cells)), np.ones(len(cells), bool), 1.0))
-        votes.seen[0] += 1
-        votes.hits[0] += flagged.ravel().astype(np.uint16)
-        votes.frames += 1
-    result = votes.result()
-    labels = result.mask(0)
-    found = sorted(result.anomalies, key=lambda a: a.centroid_m[0])
-    assert len(found) == (2 if patch_beside else 1)
-    s = found[0]
-    assert np.array_equal(labels == s.label, stain)
-    assert s.area_mm2 == pytest.approx(stain.sum(), rel=0.03) and s.kind == "discoloration"
-    assert np.allclose(s.centroid_m, surface.world(np.array([60.0]), np.array([60.0]))[0], atol=1e-4)
-    if patch_beside:
-        assert np.array_equal(labels == found[1].label, patch) and found[1].area_mm2 == pytest.approx(patch.sum(), rel=0.03)
-
-
 def _votes_of(frames, h: int = 120, w: int = 200):
-    """A 1 mm surface of ``h`` x ``w`` cells and its votes from ``frames``: (first column it could
-    judge, its optical axis's cell, its flagged cells (bool, h x w), placed share of each)."""
+    """A 1 mm surface of ``h`` x ``w`` cells and the result of its votes from ``frames``: (first
+    column it could judge, its optical axis's cell, its flagged cells (bool, h x w), placed share of
+    each). Returns (result, surface)."""
     from components.anomalies.grid import Surface
     from components.anomalies.merge import Footprint, SurfaceVotes
 
@@ -326,7 +290,30 @@ def _votes_of(frames, h: int = 120, w: int = 200):
         votes.seen[0] += (cols >= c0).ravel().astype(np.uint16)
         votes.hits[0] += flagged.ravel().astype(np.uint16)
         votes.frames += 1
-    return votes.result()
+    return votes.result(), surface
+
+
+@pytest.mark.parametrize("patch_beside", [True, False])
+def test_a_false_patch_the_vote_joined_to_a_stain_is_its_own_candidate(patch_beside):
+    """Two frames over a 200 x 120 mm stretch of wall: both flag a stain and a patch 40 mm to its
+    right; the far-off frame also flags the cells between them, so the plain vote joins the two.
+    The blend (the nearer frame weighs more) drops the bridge, and the patch is then a candidate
+    of its own: the stain keeps its own cells, area and centroid (seed 3's discoloration_00 was
+    shifted 12 mm by such a triangle). Without the patch there is one candidate, the stain."""
+    rows, cols = np.mgrid[0:120, 0:200]
+    stain = (rows - 60) ** 2 + (cols - 60) ** 2 <= 25 ** 2
+    patch = (np.abs(rows - 60) <= 10) & (cols >= 125) & (cols <= 150) & patch_beside
+    bridge = (np.abs(rows - 60) <= 2) & (cols > 80) & (cols < 125) & patch_beside
+    result, surface = _votes_of([(0, (60.0, 60.0), stain | patch, 1.0), (0, (60.0, 400.0), stain | patch | bridge, 1.0)])
+    labels = result.mask(0)
+    found = sorted(result.anomalies, key=lambda a: a.centroid_m[0])
+    assert len(found) == (2 if patch_beside else 1)
+    s = found[0]
+    assert np.array_equal(labels == s.label, stain)
+    assert s.area_mm2 == pytest.approx(stain.sum(), rel=0.03) and s.kind == "discoloration"
+    assert np.allclose(s.centroid_m, surface.world(np.array([60.0]), np.array([60.0]))[0], atol=1e-4)
+    if patch_beside:
+        assert np.array_equal(labels == found[1].label, patch) and found[1].area_mm2 == pytest.approx(patch.sum(), rel=0.03)
 
 
 @pytest.mark.parametrize("placed", [0.0, 1.0])
@@ -338,7 +325,7 @@ def test_a_lone_frames_flag_on_pixels_it_placed_on_the_wall_by_assumption_is_no_
     flag on measured depth: a lone frame under an even light is a defect (Bel 0.57 > 0.43)."""
     rows, cols = np.mgrid[0:120, 0:200]
     patch = (np.abs(rows - 60) < 15) & (np.abs(cols - 100) < 15)
-    result = _votes_of([(0, (60.0, 100.0), patch, placed)])
+    result, _ = _votes_of([(0, (60.0, 100.0), patch, placed)])
     assert len(result.anomalies) == 1
     a = result.anomalies[0]
     assert a.accepted == (placed == 1.0)
@@ -355,7 +342,7 @@ def test_a_frame_that_judged_less_of_a_crack_than_it_could_flag_does_not_outvote
     the other frame judged 60 % of it (288 mm², enough to flag) and said clear: no defect."""
     rows, cols = np.mgrid[0:120, 0:200]
     crack = (np.abs(rows - 60) <= 1) & (cols >= 20) & (cols < 180)
-    result = _votes_of([(0, (60.0, 100.0), crack, 1.0), (judged_from, (60.0, 400.0), np.zeros_like(crack), 1.0)])
+    result, _ = _votes_of([(0, (60.0, 100.0), crack, 1.0), (judged_from, (60.0, 400.0), np.zeros_like(crack), 1.0)])
     assert len(result.anomalies) == 1
     a = result.anomalies[0]
     assert a.kind == "crack" and a.sources == 3
