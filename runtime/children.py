@@ -75,12 +75,9 @@ class Children:
         self.lock = threading.Lock()
 
     # --- hearing them (zenoh threads) ------------------------------------------------------
-    def on_lifecycle(self, raw: RawMessage) -> None:
-        try:
-            ev = Lifecycle.codec().decode(raw.payload)
-        except Exception:
-            return
-        if raw.topic != "_lifecycle/runtime":
+    def on_lifecycle(self, topic: str, ev: Lifecycle) -> None:
+        """A lifecycle event heard on ``topic`` (the supervisor decodes it); the runtime's own are not news."""
+        if topic != "_lifecycle/runtime":
             with self.lock:
                 self.events.append(ev)
 

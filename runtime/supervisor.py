@@ -99,13 +99,12 @@ class Supervisor:
 
     def _on_lifecycle(self, raw: RawMessage) -> None:
         try:
-            node = Lifecycle.codec().decode(raw.payload).node
+            ev = Lifecycle.codec().decode(raw.payload)
         except Exception:
-            node = None
-        if node is not None:
-            with self.last_lifecycle_lock:
-                self.last_lifecycle[node] = RawMessage(f"_lifecycle/{node}", raw.payload)
-        self.kids.on_lifecycle(raw)
+            return
+        with self.last_lifecycle_lock:
+            self.last_lifecycle[ev.node] = RawMessage(f"_lifecycle/{ev.node}", raw.payload)
+        self.kids.on_lifecycle(raw.topic, ev)
 
     def _last_lifecycle(self, topic: str) -> RawMessage | list[RawMessage] | None:
         """A get on ``_lifecycle/<node>`` answers the last lifecycle event about that node, so a
