@@ -217,15 +217,15 @@ class Bus:
 
         self._subscribers.append(self.session.declare_queryable(key_for(ns, topic_expr), on_query))
 
+    def _answer(self, sample) -> RawMessage:
+        att = sample.attachment
+        return RawMessage(topic_of(self.namespace, str(sample.key_expr)), sample.payload.to_bytes(),
+                          att.to_bytes() if att is not None else b"")
+
     def get_all(self, topic_expr: str, timeout_s: float) -> "list[RawMessage]":
         """Every answer to a get on ``topic_expr`` (a wildcard: one per topic), errors left out."""
-        out = []
-        for reply in self.session.get(key_for(self.namespace, topic_expr), timeout=timeout_s):
-            if reply.ok is not None:
-                att = reply.ok.attachment
-                out.append(RawMessage(topic_of(self.namespace, str(reply.ok.key_expr)), reply.ok.payload.to_bytes(),
-                                      att.to_bytes() if att is not None else b""))
-        return out
+        return [self._answer(reply.ok) for reply in self.session.get(key_for(self.namespace, topic_expr), timeout=timeout_s)
+                if reply.ok is not None]
 
     def get(self, topic: str, timeout_s: float) -> "RawMessage | str | None":
         """The first answer of a queryable on ``topic``: a message, an error text, or None when
@@ -233,8 +233,7 @@ class Bus:
         for reply in self.session.get(key_for(self.namespace, topic), timeout=timeout_s):
             if reply.ok is None:
                 return reply.err.payload.to_bytes().decode(errors="replace")
-            att = reply.ok.attachment
-            return RawMessage(topic, reply.ok.payload.to_bytes(), att.to_bytes() if att is not None else b"")
+            return self._answer(reply.ok)
         return None
 
     def close(self) -> None:
