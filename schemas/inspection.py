@@ -236,6 +236,13 @@ class SurfaceGrid(_Strict):
         return np.array(self.origin_m) + s[:, None] * np.array(self.axis_s) + t[:, None] * np.array(self.axis_t)
 
 
+class AnomalyView(_Strict):
+    """One frame an anomaly's mask was blended from, and its share of the blend's weight there."""
+
+    capture_id: str
+    weight: float = Field(ge=0, le=1)
+
+
 class AnomalyDetection(_Strict):
     id: str
     kind: Literal["discoloration", "crack"]
@@ -253,6 +260,8 @@ class AnomalyDetection(_Strict):
     conflict: float = Field(0.0, ge=0, le=1, description="the sources' conflict K")
     sources: int = Field(0, ge=0, description="frames (and the relief) that gave evidence")
     accepted: bool = Field(True, description="a defect by the detector's decision (fused, or the 2-D vote alone)")
+    views: list[AnomalyView] = Field(default_factory=list, description="the frames its mask was blended from, "
+                                     "weighted as the blend weighted them (for moving it with their poses' corrections)")
 
 
 class VolumetricDefect(_Strict):

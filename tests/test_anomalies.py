@@ -51,7 +51,7 @@ def _sweep(spec: SceneSpec, face: NominalSurface, centres: list[tuple[float, flo
         rgb, depth, _ = render_d415(scene, caster, unit, pos, R, rng, light)
         pose = np.eye(4)
         pose[:3, :3], pose[:3, 3] = R, pos
-        pipe.add(rgb, depth, unit.published_K, unit.published_D, pose)
+        pipe.add(rgb, depth, unit.published_K, unit.published_D, pose, capture_id=f"view_{k}")
     faces = [(scene.face(fid), label_image(tex), mask_labels(tex), tex.mm_per_px)
              for fid, tex in scene.textures.items() if tex.masks]
     return scene, pipe.result(), faces
@@ -128,6 +128,11 @@ def test_a_stain_cut_by_every_frames_edge_is_found_whole(stains):
     row = next(a for a in r["anomalies"] if a["truth"] == stain.id)
     assert row["kinds"] == ["discoloration"] and row["iou"] >= 0.9 and abs(row["area_error"]) <= 0.1, row
     assert r["false"] == []
+    # its mask was blended from all four frames alike (the registrar moves it by their corrections)
+    found = min(result.accepted, key=lambda a: np.linalg.norm(np.subtract(a.centroid_m, stain.centroid_m)))
+    weights = {v.capture_id: v.weight for v in found.views}
+    assert sorted(weights) == [f"view_{k}" for k in range(4)]
+    assert sum(weights.values()) == pytest.approx(1.0) and min(weights.values()) > 0.15, weights
 
 
 def test_the_papers_area_rule_and_the_min_area_rule():

@@ -115,6 +115,8 @@ def test_screws_seen_from_several_postures_tell_where_along_the_wall_the_frames_
         assert cal is not None and cal.report.screws >= 30
         assert cal.report.residual_after_mm < cal.report.residual_before_mm
         applied.append(cal.applied)
+        if cal.applied:
+            kept = cal, sightings, joints
         before.append(_along_wall_error(kin, real, views).mean())
         after.append(_along_wall_error(kin, real, views, cal.correction).mean())
     before, after = np.array(before), np.array(after)
@@ -122,6 +124,7 @@ def test_screws_seen_from_several_postures_tell_where_along_the_wall_the_frames_
     assert np.all(after < before + 0.3), (before.round(2), after.round(2))
     assert sum(applied) >= 9, applied  # the screws left out agree better: the estimate holds beyond its data
     # the along-surface correction of one sighting is its capture's, without the part across the wall
+    cal, sightings, joints = kept
     along = AlongSurface(cal, joints, {c: kin.fk(np.array(q), "d415_optical").translation for c, q in joints.items()})
     cid, p = sightings[0]
     C = cal.correction(joints[cid])
@@ -129,6 +132,16 @@ def test_screws_seen_from_several_postures_tell_where_along_the_wall_the_frames_
     shift = along.shift(p, WALL.normal, cid)
     assert abs(shift @ WALL.normal) < 1e-12
     assert np.allclose(shift, full - (full @ WALL.normal) * WALL.normal)
+    # a detection blended from named frames moves by their corrections, as weighted, whatever
+    # frames' centres are nearest it
+    others = sorted(c for c in joints if c != cid)
+    a, b = others[0], others[-1]  # the scan's first and last postures
+    moved = {c: cal.correction(joints[c])[:3, :3] @ p + cal.correction(joints[c])[:3, 3] - p for c in (a, b)}
+    assert np.linalg.norm(moved[a] - moved[b]) > 1e-4  # their corrections differ: the weights matter
+    expected = 0.75 * moved[a] + 0.25 * moved[b]
+    expected -= (expected @ WALL.normal) * WALL.normal
+    assert np.allclose(along.shift(p, WALL.normal, views=[(a, 0.75), (b, 0.25)]), expected, atol=1e-9)
+    assert np.allclose(along.shift(p, WALL.normal, views=[("no such frame", 1.0)]), along.shift(p, WALL.normal))
 
 
 def test_a_perfect_robot_is_not_corrected(scan):
@@ -192,7 +205,7 @@ def test_an_anomaly_mask_moves_by_the_shift_along_its_surface():
     stain = crack.model_copy(update={"id": "a1", "label": 2, "kind": "discoloration", "accepted": False})
     dets = AnomalyDetections(grids=[grid], masks_png=[mask_png(labels)], seen_png=[mask_png(np.ones_like(labels, np.uint8))],
                              anomalies=[crack, stain])
-    moved = moved_masks(dets, lambda p, n: np.array([0.0025, 0.004, -0.002]))  # 2.5 mm along s, 2 mm down
+    moved = moved_masks(dets, lambda p, n, views: np.array([0.0025, 0.004, -0.002]))  # 2.5 mm along s, 2 mm down
     out = moved.mask(0)
     assert moved.registered and not dets.registered
     rows, cols = np.nonzero(out == 1)
@@ -200,13 +213,13 @@ def test_an_anomaly_mask_moves_by_the_shift_along_its_surface():
     assert (out == 1).sum() == pytest.approx(400, rel=0.05)
     assert np.array_equal(out == 2, labels == 2)  # not in the report: left where it was
     assert np.allclose(moved.anomalies[0].centroid_m, (2.2025, 1.604, 0.056))
-    unmoved = moved_masks(dets, lambda p, n: np.zeros(3))
+    unmoved = moved_masks(dets, lambda p, n, views: np.zeros(3))
     assert np.array_equal(unmoved.mask(0), labels)
     # a crack one cell wide running diagonally keeps its cells when moved by a fraction of one
     thin = np.zeros((100, 200), np.uint16)
     thin[np.arange(10, 90), np.arange(30, 110)] = 1
     one = dets.model_copy(update={"masks_png": [mask_png(thin)], "anomalies": [crack]})
-    out = moved_masks(one, lambda p, n: np.array([0.0004, 0.0, -0.0004])).mask(0)
+    out = moved_masks(one, lambda p, n, views: np.array([0.0004, 0.0, -0.0004])).mask(0)
     assert (out == 1).sum() == 80
 
 

@@ -24,7 +24,7 @@ from components.anomalies.edges import pixel_area_mm2
 from components.anomalies.fusion import FusionConfig, fuse, view_weight
 from components.anomalies.grid import Surface, lift_pixels, shifted
 from components.anomalies.relief import ReliefConfig, relief_map
-from schemas.inspection import AnomalyDetection, AnomalyDetections, VolumetricDefect, mask_png
+from schemas.inspection import AnomalyDetection, AnomalyDetections, AnomalyView, VolumetricDefect, mask_png
 
 
 @dataclass
@@ -40,6 +40,7 @@ class Footprint:
     majority: np.ndarray  # per such cell: most of its pixels flagged (the cell is the anomaly's)
     reliability: float  # of its 2-D evidence (its light)
     placed: np.ndarray | None = None  # per such cell: share of its flagged pixels whose depth was measured
+    capture_id: str = ""
 
     def placed_share(self, cells: np.ndarray) -> float:
         """Of its flagged cells among ``cells``, the share it placed by measured depth (1: all)."""
@@ -57,6 +58,12 @@ class Footprint:
         local = np.zeros((int(rows.max()) - r0 + 1, int(cols.max()) - c0 + 1), np.uint8)
         cv2.fillPoly(local, [self.hull - np.array([c0, r0], np.int32)], 1)
         return local[rows - r0, cols - c0] > 0
+
+    def weight(self, rows: np.ndarray, cols: np.ndarray, reach_cells: float) -> np.ndarray:
+        """Its say in the blend at these cells: by how near its optical axis it saw them (falling to
+        0.05 at ``reach_cells`` from it), 0 outside what it could judge."""
+        near = np.clip(1.0 - np.hypot(rows - self.centre[0], cols - self.centre[1]) / reach_cells, 0.05, 1.0)
+        return near * self.judges(rows, cols)
 
 
 class SurfaceVotes:
@@ -83,7 +90,7 @@ class SurfaceVotes:
 
     def add(self, mask: np.ndarray, valid: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray,
             world_from_camera: np.ndarray, reliability: float = 1.0, coverage: np.ndarray | None = None,
-            residual_mm: np.ndarray | None = None, measured: np.ndarray | None = None) -> None:
+            residual_mm: np.ndarray | None = None, measured: np.ndarray | None = None, capture_id: str = "") -> None:
         """One frame: its wall pixels (``valid``, their ``depth`` the fused one) and, among them,
         its anomaly pixels (``mask``; ``coverage``: how much of each the anomaly covers, for areas).
         ``measured``: the pixels whose depth the sensor measured (the rest were filled from the
@@ -142,7 +149,7 @@ class SurfaceVotes:
             placed_in = np.bincount(cell[on & by_depth[idx]], minlength=size)
             placed = np.where(flagged_in[cells] > 0, placed_in[cells] / np.maximum(flagged_in[cells], 1), 1.0)
             self.footprints[k].append(Footprint(hull, centre, cells, area_in[cells], hit[cells], float(reliability),
-                                                placed))
+                                                placed, capture_id))
 
     @staticmethod
     def _centre(surface: Surface, world_from_camera: np.ndarray) -> tuple[float, float]:
@@ -178,7 +185,8 @@ class SurfaceVotes:
                     label = int(out.max()) + 1
                     out[region & (out == 0)] = label
                     anomalies.append(self._describe(surface, region, label, area, seen, hits, len(anomalies), frames,
-                                                    self._evidence(k, surface, region, area, raised)))
+                                                    self._evidence(k, surface, region, area, raised),
+                                                    self._views(k, surface, region)))
             grids.append(surface.grid())
             masks.append(mask_png(out))
             seen_out.append(mask_png((seen > 0).astype(np.uint8)))
@@ -239,6 +247,15 @@ class SurfaceVotes:
         return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,
                 "conflict": conflict, "sources": len(frames) + 1, "accepted": accepted}
 
+    def _views(self, k: int, surface: Surface, region: np.ndarray) -> list[AnomalyView]:
+        """The frames the region's cells were blended from (``_mask``), each by its share of the
+        blend's weight over them: the registrar moves the mask by these frames' pose corrections."""
+        rows, cols = np.nonzero(region)
+        reach = self.feather_m / surface.px_m
+        weights = [(f.capture_id, float(f.weight(rows, cols, reach).sum())) for f in self.footprints[k]]
+        total = sum(w for _, w in weights)
+        return [AnomalyView(capture_id=c, weight=w / total) for c, w in weights if w > 0] if total > 0 else []
+
     def _pieces(self, near: np.ndarray, region: np.ndarray, cell_area: np.ndarray, flagging: list[np.ndarray]):
         """The blended vote's cells, split again into pieces (within ``join_cells`` of each other):
         the plain vote's candidate can bridge a stain and a separate false patch beside it (seed 3:
@@ -283,10 +300,8 @@ class SurfaceVotes:
         reach = self.feather_m / surface.px_m
         said_by, mm2_by, weight_by = [], [], []
         for f in frames:
-            inside = np.zeros((h, w), np.uint8)
-            cv2.fillPoly(inside, [f.hull - np.array([c0, r0], np.int32)], 1)
             # not by the frames' light: that is the fusion's to weigh (the 2-D decision alone is every candidate)
-            weight_by.append(np.clip(1.0 - np.hypot(rr - f.centre[0], cc - f.centre[1]) / reach, 0.05, 1.0) * (inside > 0))
+            weight_by.append(f.weight(rr, cc, reach))
             said, mm2 = np.zeros((h, w)), np.zeros((h, w))
             fr, fc = np.divmod(f.flagged, surface.width)
             here = (fr >= r0) & (fr < r1) & (fc >= c0) & (fc < c1)
@@ -326,7 +341,8 @@ class SurfaceVotes:
         return (max(w, h) + 1) * surface.px_m * 1000
 
     def _describe(self, surface: Surface, region: np.ndarray, label: int, area: float, seen: np.ndarray,
-                  hits: np.ndarray, index: int, frames: int, evidence: dict) -> AnomalyDetection:
+                  hits: np.ndarray, index: int, frames: int, evidence: dict,
+                  views: list[AnomalyView] = ()) -> AnomalyDetection:
         rows, cols = np.nonzero(region)
         length = self._length_mm(surface, rows, cols)
         width = area / max(length, 1e-9)
@@ -336,7 +352,7 @@ class SurfaceVotes:
         return AnomalyDetection(id=f"anomaly_{index:02d}", kind=kind, surface=surface.name, label=label,
                                 centroid_m=tuple(float(x) for x in centroid), area_mm2=area, length_mm=float(length),
                                 mean_width_mm=float(width), frames=max(frames, 1), support=min(support, 1.0),
-                                **evidence)
+                                views=list(views), **evidence)
 
 
 def aligned(said: list[np.ndarray], mm2: list[np.ndarray], weight: list[np.ndarray], reach: int,

@@ -81,7 +81,7 @@ class AnomalyDetector(Node):
         rgb, depth, K = f.color_array(), f.depth_array(), f.K()
         finders = cap.get(self.config.finders)
         regions, fused, readings = self.pipeline.add(rgb, depth, K, f.distortion(), f.pose,
-                                                     finders.ranges if finders is not None else None)
+                                                     finders.ranges if finders is not None else None, cap.capture_id)
         self.publish("frame", AnomalyFrame(
             header=Header(stamp_ns=cap.header.stamp_ns, frame_id=f.frame_id), capture_id=cap.capture_id,
             image_topic=f.topics.get("color", ""), width_px=rgb.shape[1], height_px=rgb.shape[0],

@@ -51,7 +51,7 @@ class AnomalyPipeline:
                                   align_m=c.align_m)
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
-            ranges: LaserRanges | None = None) -> tuple[Regions, np.ndarray, int]:
+            ranges: LaserRanges | None = None, capture_id: str = "") -> tuple[Regions, np.ndarray, int]:
         """One frame: (its regions, its fused depth, the finder readings used)."""
         fused, readings = fused_depth(depth, K, D, world_from_camera, ranges, self.config.edges.max_depth_m,
                                       self.config.finder_correction)
@@ -59,7 +59,7 @@ class AnomalyPipeline:
         regions = detect(rgb, fused, K, self.config.edges, exclude=off_wall)
         residual = self.residual(depth, fused, K)
         self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
-                       regions.coverage, residual, measured=np.isfinite(depth) & (depth > 0))
+                       regions.coverage, residual, measured=np.isfinite(depth) & (depth > 0), capture_id=capture_id)
         return regions, fused, readings
 
     def residual(self, stereo: np.ndarray, fused: np.ndarray, K: np.ndarray) -> np.ndarray:

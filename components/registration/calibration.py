@@ -211,10 +211,15 @@ def _estimates(params: OriginParameters, theta: np.ndarray) -> list[OriginEstima
 class AlongSurface:
     """The calibration's correction of a detection, along its surface only: the local model already
     placed it across the surface (ICP between frames pins that), the calibration is what says
-    where along it. For a point seen in one capture that capture's correction; for one mosaicked
-    from several (an anomaly, a region) the corrections of the ``blend`` frames nearest it, by
-    inverse squared distance of their centres (``centres``: the frames such a detection was made of;
-    a sighting's own capture need not be among them)."""
+    where along it. For a point seen in one capture that capture's correction; for one blended
+    from several frames that names them (an anomaly's ``views``) their corrections, weighted as the
+    blend weighted them; otherwise (a flatness region of the dense cloud) the corrections of the
+    ``blend`` frames nearest it, by inverse squared distance of their centres (``centres``: the
+    frames such a detection was made of; a sighting's own capture need not be among them).
+
+    Why the named frames: seed 3's crack_01 was mosaicked from four close-scan frames, but its
+    nearest centres were two scan-stage frames at another posture; their corrections moved its mask
+    2.2 mm the wrong way (IoU 0.69 -> 0.37), the four frames' own 0.7 mm."""
 
     def __init__(self, calibration: Calibration, joints: dict[str, list[float]], centres: dict[str, np.ndarray],
                  blend: int = 4):
@@ -224,10 +229,14 @@ class AlongSurface:
         self.tree = cKDTree(np.array([centres[c] for c in self.ids])) if self.ids else None
         self.blend = blend
 
-    def shift(self, p: np.ndarray, normal, capture: str | None = None) -> np.ndarray:
+    def shift(self, p: np.ndarray, normal, capture: str | None = None, views=()) -> np.ndarray:
+        """``views``: (capture id, weight) of the frames a blended detection was made of."""
         p = np.asarray(p, float)
+        named = [(c, w) for c, w in views if c in self.C and w > 0]
         if capture in self.C:
             C = self.C[capture]
+        elif named:
+            C = sum(w * self.C[c] for c, w in named) / sum(w for _, w in named)  # small corrections: linear blend
         elif self.tree is not None:
             d, idx = self.tree.query(p, k=min(self.blend, len(self.ids)))
             d, idx = np.atleast_1d(d), np.atleast_1d(idx)

@@ -84,16 +84,18 @@ class DefectMapper:
             return best[0]
         return self.model.normal_at(p, 0.015)
 
-    def _place(self, p: np.ndarray, T: np.ndarray | None = None, normal=None, capture: str | None = None) -> np.ndarray:
+    def _place(self, p: np.ndarray, T: np.ndarray | None = None, normal=None, capture: str | None = None,
+               views=()) -> np.ndarray:
         T = self.model.correction_at(p) if T is None else T
         q = transform_points(T, np.asarray(p, float)[None])[0]
         if self.along is not None and normal is not None:
-            q = q + self.along.shift(q, normal, capture)
+            q = q + self.along.shift(q, normal, capture, views)
         return transform_points(self.lock, q[None])[0]
 
-    def along_surface(self, p: np.ndarray, normal) -> np.ndarray:
-        """The calibration's shift along the surface at ``p`` (zero without one)."""
-        return self.along.shift(p, normal) if self.along is not None else np.zeros(3)
+    def along_surface(self, p: np.ndarray, normal, views=()) -> np.ndarray:
+        """The calibration's shift along the surface at ``p`` (zero without one); ``views``: the
+        (capture id, weight) of the frames a blended detection was made of."""
+        return self.along.shift(p, normal, views=views) if self.along is not None else np.zeros(3)
 
     def _std(self, own_mm: float) -> float:
         return float(np.hypot(own_mm, self.lock_sigma_mm))
@@ -157,7 +159,8 @@ class DefectMapper:
                 labels = masks.setdefault(k, dets.mask(k))
                 on_wall = self._centroid_on_wall(on_wall, dets.grids[k], labels == a.label)
             out.append(Defect(id=a.id, kind=a.kind, source=f"{topic}:{a.id}", surface=a.surface,
-                              position_m=_vec(self._place(on_wall, normal=normals.get(a.surface))),
+                              position_m=_vec(self._place(on_wall, normal=normals.get(a.surface),
+                                                          views=[(v.capture_id, v.weight) for v in a.views])),
                               believed_m=_vec(a.centroid_m),
                               position_std_mm=self._std(self.config.anomaly_sigma_mm), normal=normals.get(a.surface),
                               frames=a.frames, area_mm2=a.area_mm2))

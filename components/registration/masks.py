@@ -1,7 +1,8 @@
 """The anomaly detector's masks moved where the registration says they are.
 
 Each accepted anomaly's cells are shifted, as one piece, by the calibration's correction at its
-centroid along its surface (``calibration.AlongSurface``), to the sub-cell: the cell mask is resampled
+centroid along its surface, blended over the frames its mask was made of (``calibration.AlongSurface``,
+the anomaly's ``views``), to the sub-cell: the cell mask is resampled
 bilinearly and as many cells kept as it had, those the shifted mask covers most (a cut at one half
 would erase a crack one cell wide running diagonally: shifted by (0.4, 0.4) no cell is half covered). Its centroid
 moves with it; area, kind and evidence stay the detector's. Anomalies rejected by the detector stay
@@ -15,7 +16,8 @@ from schemas.inspection import AnomalyDetections, mask_png
 
 
 def moved_masks(dets: AnomalyDetections, shift) -> AnomalyDetections:
-    """``shift(point, normal) -> world displacement`` along the surface."""
+    """``shift(point, normal, views) -> world displacement`` along the surface (``views``: the
+    (capture id, weight) of the frames the anomaly was blended from)."""
     grids = {g.surface: k for k, g in enumerate(dets.grids)}
     labels = [dets.mask(k) for k in range(len(dets.grids))]
     out = [np.where(np.isin(m, [a.label for a in dets.accepted if a.surface == g.surface]), 0, m).astype(np.uint16)
@@ -27,7 +29,7 @@ def moved_masks(dets: AnomalyDetections, shift) -> AnomalyDetections:
             continue
         k = grids[a.surface]
         g = dets.grids[k]
-        d = shift(np.array(a.centroid_m), g.normal)
+        d = shift(np.array(a.centroid_m), g.normal, [(v.capture_id, v.weight) for v in a.views])
         cols, rows = float(d @ np.array(g.axis_s)) * 1e3 / g.mm_per_px, -float(d @ np.array(g.axis_t)) * 1e3 / g.mm_per_px
         mine = (labels[k] == a.label).astype(np.float32)
         warp = np.array([[1.0, 0.0, cols], [0.0, 1.0, rows]], np.float32)
