@@ -93,7 +93,7 @@ def bench_screws(unit, shots) -> dict:
 
 def bench_geometry(points: int = 2_000_000) -> dict:
     """The geometry stage's measure() on a synthetic L of ``points`` dense points (1 mm noise)."""
-    from components.geometry.node import GeometryDetector
+    from components.geometry.measure import GeometryConfig, measure
     from schemas.planning import Patch
 
     rng = np.random.default_rng(0)
@@ -104,10 +104,8 @@ def bench_geometry(points: int = 2_000_000) -> dict:
                extent_u_m=(-0.75, 0.75), extent_v_m=(-0.99, 0.99), area_m2=2.97, points=n, vertical=True)
     pb = Patch(id=1, normal=(-1, 0, 0), d=3.6, centroid_m=(3.6, 1.2275, 0.99), axis_u=(0, -1, 0), axis_v=(0, 0, 1),
                extent_u_m=(-0.3725, 0.3725), extent_v_m=(-0.99, 0.99), area_m2=1.47, points=n, vertical=True)
-    node = GeometryDetector.__new__(GeometryDetector)
-    node.config = GeometryDetector.Config()
     t = time.perf_counter()
-    report, _ = node.measure(np.vstack([a, b]), [pa, pb])
+    report, _ = measure(np.vstack([a, b]), [pa, pb], GeometryConfig())
     return {"points": points, "s": time.perf_counter() - t, "surfaces": len(report.surfaces)}
 
 

@@ -1,5 +1,6 @@
 # The three stages, small and fast, for the tests (and a quick look): a 10 cm site map, a few
-# exploration views, three next-best views, and leg A of the mockup scanned from 0.8 m.
+# exploration views, three next-best views, and leg A of the mockup scanned from 0.8 m; the
+# registrar then measures the geometry again on the scan's frames (no screws: believed poses).
 name: explore_small
 description: stages 1 -> 2 -> 3, coarse and short, in lockstep
 seed: 7
@@ -32,8 +33,9 @@ nodes:
     inputs: {capture: sim/captures, stage: sequencer/stage}
   - name: sequencer
     component: components.sequencer.node:StageSequencer
-    config: {stages: [explore, nbv, segment, scan, geometry]}
-    inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status]}
+    config: {stages: [explore, nbv, segment, scan, geometry, register]}
+    inputs: {status: [explorer/status, nbv/status, segmenter/status, scanner/status, geometry/status,
+                      registrar/status]}
   - name: explorer
     component: components.exploration.node:Explorer
     config: {max_views: 12, speed_scale: 1.0, min_cluster_voxels: 5,
@@ -61,3 +63,8 @@ nodes:
     component: components.geometry.node:GeometryDetector
     config: {threshold_mm: 10.0, expected_angle_deg: 90.0}
     inputs: {stage: sequencer/stage, patches: segmenter/patches, dense: mapper/dense}
+  - name: registrar
+    component: components.registration.node:Registrar
+    config: {geometry_every_px: 1}  # the D415 at a quarter of its resolution: every pixel
+    inputs: {capture: sim/captures, stage: sequencer/stage, geometry: geometry/report, flatness: geometry/flatness,
+             patches: segmenter/patches}

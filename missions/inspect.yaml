@@ -94,7 +94,7 @@ nodes:
     component: components.registration.node:Registrar
     inputs: {capture: sim/captures, stage: sequencer/stage, screws: screws/screws, checked_screws: screw_check/screws,
              screw_frames: screws/frame, anomalies: anomalies/anomalies, geometry: geometry/report,
-             flatness: geometry/flatness}
+             flatness: geometry/flatness, patches: segmenter/patches}
   - name: highlight
     component: components.highlight.node:Highlighter
     config: {speed_scale: 1.0}

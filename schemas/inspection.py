@@ -138,6 +138,8 @@ class GeometryReport(Message):
     corner_angle_deviation_deg: float | None = Field(None, description="corner_angle_deg - expected")
     points_used: int = Field(0, ge=0)
     points_rejected: int = Field(0, ge=0, description="dense points off every surface's plane (outliers)")
+    registered: bool = Field(False, description="the registrar's: measured again on the dense frames of every "
+                             "scan through the self-calibrated poses (the detector's: on the mapper's cloud)")
 
 
 class ScrewSighting(_Strict):

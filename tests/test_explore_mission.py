@@ -25,10 +25,10 @@ def small_run(tmp_path_factory) -> Path:
 
 def test_the_stages_run_in_order_each_ending_with_its_numbers(small_run):
     commands = [m["stage"] for m in messages(small_run, "sequencer/stage") if m["command"] == "start"]
-    assert commands == ["explore", "nbv", "segment", "scan", "geometry"]
+    assert commands == ["explore", "nbv", "segment", "scan", "geometry", "register"]
     summary = messages(small_run, "sequencer/summary")
     done = {s["stage"]: s for s in summary if s["state"] == "done"}
-    assert set(done) == {"explore", "nbv", "segment", "scan", "geometry"}, summary
+    assert set(done) == {"explore", "nbv", "segment", "scan", "geometry", "register"}, summary
     assert done["explore"]["views"] >= 5 and done["explore"]["known_fraction"] > 0.3
     assert done["nbv"]["views"] == 3 and done["nbv"]["mean_entropy"] is not None
     assert done["scan"]["views"] >= 2 and 0 < done["scan"]["coverage"] <= 1
@@ -84,6 +84,28 @@ def test_the_geometry_stage_measures_the_scanned_faces(small_run):
     assert flat and len(flat[0]["data"]) > 0
 
 
+def test_the_registrar_measures_the_geometry_again_on_the_scans_frames_and_the_report_takes_it(small_run):
+    """No screws, no self-calibration: the scan's frames through their believed poses, measured by
+    the geometry detector's config; the same surfaces as the detector's (whose cloud is the
+    mapper's, one point per 2 mm cell), their numbers near; the report is built from it."""
+    from components.report.build import collect
+
+    (again,) = messages(small_run, "registrar/geometry")
+    (first,) = messages(small_run, "geometry/report")
+    assert again["registered"] and not first["registered"]
+    ids = [s["id"] for s in first["surfaces"]]
+    assert [s["id"] for s in again["surfaces"]] == ids
+    for a, b in zip(again["surfaces"], first["surfaces"]):
+        assert np.degrees(np.arccos(min(1.0, abs(np.dot(a["normal"], b["normal"]))))) < 0.2
+        assert abs(a["not_flat_fraction"] - b["not_flat_fraction"]) < 0.02
+        assert abs(a["max_deviation_mm"] - b["max_deviation_mm"]) < 3.0
+        assert abs(a["area_mm2"] - b["area_mm2"]) < 0.1 * b["area_mm2"]
+    assert messages(small_run, "registrar/flatness")
+    data = collect(small_run)
+    assert data.geometry.registered and data.flatness is not None
+    assert len(data.flatness.data) == len(messages(small_run, "registrar/flatness")[-1]["data"])
+
+
 def test_stage_coverage_is_measured_from_the_recorded_depth_at_the_true_poses(small_run):
     from components.evaluate.coverage import coverage
 
@@ -99,10 +121,11 @@ def test_stage_coverage_is_measured_from_the_recorded_depth_at_the_true_poses(sm
 def test_replay_verify_reproduces_the_mapper_and_every_planner(small_run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(small_run, copy)
-    proc = qam("replay", str(copy), "--verify", "mapper,explorer,nbv,segmenter,scanner,sequencer,geometry,arm", timeout=900)
+    proc = qam("replay", str(copy), "--verify", "mapper,explorer,nbv,segmenter,scanner,sequencer,geometry,registrar,arm",
+               timeout=900)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     text = proc.stdout + proc.stderr
-    for node in ("mapper", "explorer", "nbv", "segmenter", "scanner", "sequencer", "geometry", "arm"):
+    for node in ("mapper", "explorer", "nbv", "segmenter", "scanner", "sequencer", "geometry", "registrar", "arm"):
         assert f"\u2713 {node}: " in text and "identical" in text, text[-3000:]
 
 

@@ -114,7 +114,7 @@ def test_the_detector_splits_the_cloud_among_the_chosen_surfaces_and_measures_ea
     """An L of two boards (a bulge on A, the corner at 90.54 deg) and a floor under them, patches
     as the segmenter would give them (a centimetre and half a degree off): two surfaces, each
     measured to the truth's definition, the floor left out, the corner found."""
-    from components.geometry.node import GeometryDetector
+    from components.geometry.measure import GeometryConfig, measure
     from schemas.planning import Patch
 
     rng = np.random.default_rng(8)
@@ -139,10 +139,8 @@ def test_the_detector_splits_the_cloud_among_the_chosen_surfaces_and_measures_ea
                      extent_u_m=(float(du.min()), float(du.max())), extent_v_m=(float(dv.min()), float(dv.max())),
                      area_m2=1.0, points=len(pts), vertical=True)
 
-    det = GeometryDetector.__new__(GeometryDetector)  # measure() needs only the config
-    det.config = GeometryDetector.Config(cell_m=0.01)
     cloud = np.concatenate([A, B, floor])
-    report, maps = det.measure(cloud, [patch(0, A, [0, -1, 0]), patch(3, B, turn @ [-1.0, 0, 0])])
+    report, maps = measure(cloud, [patch(0, A, [0, -1, 0]), patch(3, B, turn @ [-1.0, 0, 0])], GeometryConfig(cell_m=0.01))
     assert [s.id for s in report.surfaces] == ["patch_0", "patch_3"]
     true_frac, true_max, true_plane = truth(w_of, 0.010)
     sa, sb = report.surfaces

@@ -1,6 +1,7 @@
 """The geometry detector against the truth: flatness per surface and the corner angle.
 
-Each measured surface (``geometry/report`` of a run) is matched to the truth surface of
+Each measured surface (the run's last geometry report: the registrar's where there is one, else
+``geometry/report``) is matched to the truth surface of
 ``scene/ground_truth.json`` whose plane it lies on (normals within 10 degrees, the nearest
 centroid), then the errors the issue sets targets for: not-flat fraction (percentage points), max
 displacement (mm), corner angle (degrees).
@@ -20,7 +21,9 @@ from schemas.inspection import GeometryReport, InspectionReport
 
 def measured_report(run_dir: Path) -> GeometryReport | None:
     with Recording(run_dir) as rec:
-        return rec.last("geometry/report", GeometryReport)
+        reports = [r for r in (rec.last(t, GeometryReport) for t in rec.topics
+                               if rec.schema_of(t) == GeometryReport.schema_name) if r is not None]
+    return max(reports, key=lambda r: r.registered, default=None)
 
 
 def compare(measured: GeometryReport, truth: InspectionReport) -> dict:
@@ -57,7 +60,7 @@ def evaluate(run_dir: Path) -> dict:
     run_dir = Path(run_dir)
     measured = measured_report(run_dir)
     if measured is None:
-        raise ValueError(f"{run_dir}: no geometry/report in the recording (was the geometry stage run?)")
+        raise ValueError(f"{run_dir}: no geometry report in the recording (was the geometry stage run?)")
     truth = InspectionReport.model_validate_json((run_dir / "scene" / "ground_truth.json").read_text())
     return compare(measured, truth)
 

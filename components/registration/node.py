@@ -13,11 +13,15 @@ It listens to every capture bundle from the start:
 When the sequencer starts its stage (``register``), the robot calibrates itself from the screw
 heads it saw from several postures (``calibration``: where along a wall each frame really is),
 the local model is registered onto the site model by Cluster ICP (``cicp``), the result fused with
-what the robot's calibration guarantees (``world_lock``), and every detection becomes one entry of
-the world-locked defect map (``defects``; the anomaly masks moved with them: ``masks``). Publishes
-``registration`` (per-frame corrections, the self-calibration, the site registration),
-``defects``, ``anomalies`` (the registered masks), ``model`` and ``site`` (the two clouds, for the
-viewer) and its stage status. A pure function of its inputs: ``qam replay --verify`` re-runs it
+what the robot's calibration guarantees (``world_lock``), the geometry measured again on the dense
+frames of both scans through the calibrated poses (``geometry.measure``, by the geometry
+detector's config: the mapper's cloud keeps the first frame's point of each cell, the scan's at
+0.5 m, through believed poses; seed 3's corner -0.078 deg off there, -0.016 so, seed 5's wall_b max
++1.16 / +0.18 mm, every geometry target met on seeds 3, 5, 7, 11), and every detection becomes one
+entry of the world-locked defect map (``defects``; the anomaly masks moved with them: ``masks``).
+Publishes ``registration`` (per-frame corrections, the self-calibration, the site registration),
+``defects``, ``anomalies`` (the registered masks), ``geometry`` and ``flatness`` (measured
+again), ``model`` and ``site`` (the two clouds, for the viewer) and its stage status. A pure function of its inputs: ``qam replay --verify`` re-runs it
 exactly.
 """
 from __future__ import annotations
@@ -25,11 +29,12 @@ from __future__ import annotations
 import numpy as np
 from pydantic import Field
 
+from components.geometry.measure import GeometryConfig, flatness_cloud, measure
 from components.mapping.integrate import Camera, world_points
 from components.registration.calibration import AlongSurface, CalibrationConfig, self_calibrate
 from components.registration.cicp import CICPConfig, cicp, surfels_of, thinned
 from components.registration.defects import DefectConfig, DefectMapper
-from components.registration.icp import pose_error
+from components.registration.icp import pose_error, transform_points
 from components.registration.local_model import LocalModel, LocalModelConfig
 from components.registration.masks import moved_masks
 from components.registration.world_lock import fuse, prior_sigma
@@ -38,7 +43,7 @@ from schemas.capture import Capture, SensorFrame
 from schemas.header import Header
 from schemas.inspection import AnomalyDetections, GeometryReport, ScrewDetections, ScrewFrame
 from schemas.map import voxel_cloud
-from schemas.planning import Patch, StageCommand, StageStatus
+from schemas.planning import Patch, StageCommand, StageStatus, SurfacePatches
 from schemas.registration import DefectMap, RegistrationReport, SiteRegistration
 from schemas.sensors import PointCloud
 
@@ -66,14 +71,20 @@ class Registrar(Node):
         defects: DefectConfig = Field(default_factory=DefectConfig)
         calibration: CalibrationConfig = Field(default_factory=CalibrationConfig)
         display_m: float = Field(0.01, gt=0, description="the clouds published for the viewer are thinned to this")
+        geometry_from: str | None = Field("geometry", description="the geometry detector node whose measure is "
+                                          "repeated on the calibrated frames, by its config (None: not repeated)")
+        geometry_every_px: int = Field(3, ge=1, description="... on every so many of a frame's pixels each way "
+                                       "(3: about 2.5 mm apart at the scans' standoffs, under the 5 mm flatness cell)")
 
     inputs = {"capture": Capture, "stage": StageCommand, "screws": ScrewDetections, "checked_screws": ScrewDetections,
               "screw_frames": ScrewFrame, "anomalies": AnomalyDetections, "geometry": GeometryReport,
-              "flatness": PointCloud}
-    optional_inputs = frozenset({"screws", "checked_screws", "screw_frames", "anomalies", "geometry", "flatness"})
+              "flatness": PointCloud, "patches": SurfacePatches}
+    optional_inputs = frozenset({"screws", "checked_screws", "screw_frames", "anomalies", "geometry", "flatness",
+                                 "patches"})
     bundle_sensors = {"capture": frozenset({"kinect", "d415"})}
     outputs = {"registration": RegistrationReport, "defects": DefectMap, "anomalies": AnomalyDetections,
-               "model": PointCloud, "site": PointCloud, "status": StageStatus}
+               "geometry": GeometryReport, "flatness": PointCloud, "model": PointCloud, "site": PointCloud,
+               "status": StageStatus}
 
     def setup(self) -> None:
         self.stage_now = ""
@@ -88,6 +99,8 @@ class Registrar(Node):
         self.anomalies: AnomalyDetections | None = None
         self.geometry: GeometryReport | None = None
         self.flatness: PointCloud | None = None
+        self.patches: SurfacePatches | None = None
+        self.views: dict[str, np.ndarray] = {}  # the site views' points (geometry_every_px), for the geometry
         self.finished = False
 
     # --- inputs --------------------------------------------------------------------------------
@@ -111,6 +124,8 @@ class Registrar(Node):
             pts = self._lift(f)
             if len(pts) > 1000:
                 self.model.add(cap.capture_id, pts)
+            if not (cap.calibration or cap.steering or cap.laser_cross):  # as the detectors: views of the site
+                self.views[cap.capture_id] = self._lift(f, c.geometry_every_px)
 
     def on_screws(self, msg: ScrewDetections) -> None:
         self.screws["screws"] = msg
@@ -130,12 +145,21 @@ class Registrar(Node):
     def on_flatness(self, msg: PointCloud) -> None:
         self.flatness = msg
 
-    def _lift(self, f: SensorFrame) -> np.ndarray:
+    def on_patches(self, msg: SurfacePatches) -> None:
+        self.patches = msg
+
+    def _lift(self, f: SensorFrame, every_px: int = 1) -> np.ndarray:
+        """The frame's depth in the world through its believed pose (on every ``every_px``-th pixel each way)."""
         cam = self.cameras.get(f.sensor)
         if cam is None:
             calib = f.calibration
             cam = self.cameras[f.sensor] = Camera(f.K(), f.distortion(), calib.width, calib.height)
-        return world_points(cam, f.depth_array(), f.pose, self.config.max_range_m.get(f.sensor, 4.5))
+        depth = f.depth_array()
+        if every_px > 1:
+            sparse = np.zeros_like(depth)  # 0: no value
+            sparse[::every_px, ::every_px] = depth[::every_px, ::every_px]
+            depth = sparse
+        return world_points(cam, depth, f.pose, self.config.max_range_m.get(f.sensor, 4.5))
 
     # --- the stage -----------------------------------------------------------------------------
     def finish(self) -> None:
@@ -148,6 +172,8 @@ class Registrar(Node):
                                     site_points=len(site), lock=c.lock)
         along = self._calibrate()
         report.calibration = along.calibration.report if along is not None else None
+        if (again := self._measure_geometry(along, header)) is not None:
+            self.geometry, self.flatness = again
         prior_mm, prior_deg = prior_sigma(self.mission.robot)
         lock = np.eye(4)
         if len(local) > 1000 and len(site) > 1000:
@@ -160,6 +186,9 @@ class Registrar(Node):
         defects = self._defects(mapper)
         self.publish("registration", report)
         self.publish("defects", DefectMap(header=header, defects=defects, lock=c.lock, calibration=report.calibration))
+        if self.geometry is not None and self.geometry.registered:
+            self.publish("geometry", self.geometry)
+            self.publish("flatness", self.flatness)
         if self.anomalies is not None:
             self.publish("anomalies", moved_masks(self.anomalies, mapper.along_surface).model_copy(
                 update={"header": header}))
@@ -213,6 +242,28 @@ class Registrar(Node):
                  + ("" if r.applied else ": not applied, the believed poses kept"))
         mosaicked = {f.capture_id: np.array(f.centre_m) for f in self.model.frames if f.capture_id not in self.rolled}
         return AlongSurface(cal, self.joints, mosaicked, self.config.local.blend_frames)
+
+    def _measure_geometry(self, along: AlongSurface | None, header: Header):
+        """(geometry report, flatness cloud) measured again on the site views of every scan, each
+        frame's points through its self-calibrated pose (believed where the calibration was not
+        applied), by the geometry detector's config; None without the detector or the patches."""
+        c = self.config
+        names = {n.name for n in self.mission.nodes}
+        if c.geometry_from is None or c.geometry_from not in names or self.patches is None or not self.views:
+            return None
+        config = GeometryConfig(**self.mission.node(c.geometry_from).config)
+        chosen = [p for p in self.patches.patches if p.id in self.patches.chosen]
+        cal = along.calibration if along is not None and along.calibration.applied else None
+        points = np.concatenate([pts if cal is None else transform_points(cal.correction(self.joints[cid]), pts)
+                                 for cid, pts in self.views.items()])
+        if not chosen or len(points) < 100:
+            return None
+        report, maps = measure(points, chosen, config)
+        report.header, report.registered = header, True
+        self.log(f"geometry again on {len(self.views)} frames ({len(points)} points"
+                 f"{', calibrated' if cal is not None else ', believed poses'}): not flat {report.not_flat_fraction:.2%}"
+                 + (f", corner {report.corner_angle_deg:.3f} deg" if report.corner_angle_deg is not None else ""))
+        return report, flatness_cloud(maps, header)
 
     def _mapper(self, lock: np.ndarray, sigma_mm: float, along: AlongSurface | None) -> DefectMapper:
         planes = [(s.normal, s.centroid_m) for s in self.geometry.surfaces] if self.geometry is not None else []

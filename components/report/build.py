@@ -1,7 +1,8 @@
 """report.json: what the robot found, in the schema of the scene's truth file, from a run's recording.
 
 Read from the recording alone (the last message of each kind, whatever node published it), never
-from the scene: the geometry detector's surfaces, flatness and corner; the anomaly detector's
+from the scene: the surfaces, flatness and corner (the registrar's measure on the calibrated frames
+where there is one, with its flatness map; else the geometry detector's); the anomaly detector's
 per-surface label masks (written beside the report as 16-bit PNGs, the truth masks' convention)
 and anomalies, as the registrar moved them where there is its version; the screws with their laser-checked states; positions from the registrar's
 world-locked defect map where there is one; the stages' coverage as the planners measured it.
@@ -48,6 +49,8 @@ def _checked(d: ScrewDetections) -> int:
 def collect(run_dir: Path) -> RunData:
     data = RunData()
     screws: dict[str, ScrewDetections] = {}
+    flatness: dict[str, PointCloud] = {}  # by the node that published it
+    geometry_from = ""
     with Recording(run_dir) as rec:
         for topic in rec.topics:
             schema = rec.schema_of(topic)
@@ -64,8 +67,13 @@ def collect(run_dir: Path) -> RunData:
                 last = m
             if last is None:
                 continue
+            node = topic.rsplit("/", 1)[0]
             if schema == "foxglove.PointCloud":
-                data.flatness = PointCloud.codec().decode(last.data)
+                flatness[node] = PointCloud.codec().decode(last.data)
+            elif schema == "qam.GeometryReport":  # the registrar's (on the calibrated frames) first
+                g = GeometryReport.codec().decode(last.data)
+                if data.geometry is None or g.registered >= data.geometry.registered:
+                    data.geometry, geometry_from = g, node
             elif schema == "qam.ViewPlan":
                 plan = ViewPlan.codec().decode(last.data)
                 if plan.stage == "highlight":
@@ -80,6 +88,7 @@ def collect(run_dir: Path) -> RunData:
                 msg = KINDS[schema].codec().decode(last.data)
                 setattr(data, {"qam.GeometryReport": "geometry", "qam.AnomalyDetections": "anomalies",
                                "qam.DefectMap": "defects", "qam.RegistrationReport": "registration"}[schema], msg)
+    data.flatness = flatness.get(geometry_from) or next(iter(flatness.values()), None)
     if screws:  # the laser check's list (states) over the detector's
         data.screws = max(screws.values(), key=lambda d: (_checked(d), len(d.accepted)))
     return data
