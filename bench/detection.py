@@ -140,7 +140,7 @@ def bench_anomalies(unit, shots) -> dict:
         t4 = time.perf_counter()
         res = pipe.residual(depth, fused, K)
         t5 = time.perf_counter()
-        votes.add(r.mask, r.valid, fused, K, D, T, r.reliability, r.coverage, res)
+        votes.add(r.mask, r.valid, fused, K, D, T, r.reliability, r.coverage, res, cut=r.cut)
         t6 = time.perf_counter()
         for k, v in zip(steps, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t6 - t1)):
             steps[k].append(1e3 * v)

@@ -197,6 +197,41 @@ def test_fusion_cuts_the_false_positives_of_2d_alone_under_shadows():
     assert all(0 <= a.conflict < 1 and a.sources >= 2 for a in result.anomalies)
 
 
+@pytest.mark.parametrize("outline", [True, False])
+def test_a_lone_frames_bright_corner_closed_by_the_frames_edge_is_no_defect(outline):
+    """Leg B under the light from behind the mockup, one frame, its light's discount off (seed 11's
+    frame with the arm's shadow was even by that measure, 1.49): the shadow's straight line across
+    the frame's corner and the frame's edge close a bright triangle, which the 2-D vote takes. The
+    frame saw only part of its outline (the rest is its own edge), so alone it is no defect. Its
+    twin, without the outline's discount: a defect (seed 11's false 439 mm² patch)."""
+    from components.anomalies.edges import EdgeConfig
+    from components.anomalies.fusion import FusionConfig
+
+    cfg = PipelineConfig(edges=EdgeConfig(even_light=50.0, harsh_light=60.0), fusion=FusionConfig(outline=outline))
+    scene, result, faces = _sweep(SceneSpec(room={"obstacles": 0}), WALL_B, [(0.56, 1.6)], lights=[HARSH], config=cfg)
+    assert len(result.anomalies) == 1  # the candidate: the bright corner
+    assert compare(result, scene.ground_truth, faces)["false"] == ([] if outline else [result.anomalies[0].id])
+    a = result.anomalies[0]
+    assert a.accepted is not outline
+    assert a.belief == (pytest.approx(0.6 * 0.9 / 0.94) if not outline else pytest.approx(0.28, abs=0.1))
+
+
+def test_a_regions_outline_is_cut_where_it_is_the_frames_edge_or_the_walls_end():
+    from components.anomalies.edges import cut_pixels
+
+    h, w = 120, 200
+    rows, cols = np.mgrid[0:h, 0:w]
+    valid = np.ones((h, w), bool)
+    disc = (rows - 60) ** 2 + (cols - 100) ** 2 <= 20 ** 2
+    corner = rows + cols < 40  # a triangle the frame's corner closes
+    valid[:, 185:] = False  # the wall ends at column 185: past it, no depth
+    beyond = ((rows - 60) ** 2 + (cols - 180) ** 2 <= 20 ** 2) & valid
+    cut = cut_pixels(disc | corner | beyond, valid)
+    assert not cut[disc].any()  # wholly in view: its outline is its own
+    assert cut[0, :40].all() and cut[:40, 0].all() and not cut[10, 10] and not cut[20, 19]  # the hypotenuse is its own
+    assert cut[45:76, 184].all() and not cut[60, 160]  # against the wall's end
+
+
 def test_the_relief_map_keeps_a_screw_head_and_drops_a_stereo_sized_blob():
     """On a wall's 1 mm grid: a loose head (8.5 mm across, +3 mm) is a sharp change; a blob of
     the stereo's own size (20 mm2 beyond 2 mm once denoised, as seed 7 had three of on plain

@@ -60,6 +60,7 @@ class Regions:
     selected: list[int]  # indices into areas_mm2
     light_ratio: float  # p99 / p1 of the frame's broad brightness on the wall (shadows: high)
     reliability: float  # of this frame's 2-D evidence, from its light (see lighting_reliability)
+    cut: np.ndarray | None = None  # (h, w) bool: anomaly pixels where its outline is the frame's edge (cut_pixels)
 
 
 def _odd(n: float) -> int:
@@ -148,7 +149,22 @@ def detect(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, cfg: EdgeConfig,
                                    cfg.thin_mm / px_mm, cfg.min_area_mm2 / px_mm ** 2)
     ratio = light_ratio(rgb, valid)  # with the regions: a shadow's lit side is one of them
     return Regions(mask=mask, coverage=coverage, valid=valid, areas_mm2=[float(a) for a in areas], selected=[int(i) for i in chosen],
-                   light_ratio=ratio, reliability=lighting_reliability(ratio, cfg))
+                   light_ratio=ratio, reliability=lighting_reliability(ratio, cfg), cut=cut_pixels(mask, valid))
+
+
+def cut_pixels(mask: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``mask``'s outline pixels where its outline is not the anomaly's but the frame's: on the
+    image's border, or against a pixel off the wall (past the depth cut, the other wall of a
+    corner, the wall's end). A region is closed along the frame's edge before it is filled
+    (``_fill_holes``), so a straight shadow line across a corner of the frame closes into a triangle
+    as a stain cut by that corner does (seed 11: the lit side of the arm's shadow at wall_a's free
+    end, in one frame only): what the frames saw of a candidate's outline is weighed in
+    ``merge.SurfaceVotes._evidence``."""
+    m = mask.astype(np.uint8)
+    inner = cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    off = cv2.dilate((~valid).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    off[0, :] = off[-1, :] = off[:, 0] = off[:, -1] = True
+    return (m > 0) & (inner == 0) & off
 
 
 def light_ratio(rgb: np.ndarray, board: np.ndarray) -> float:

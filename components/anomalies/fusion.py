@@ -39,6 +39,8 @@ class FusionConfig(BaseModel):
     full_view: float = Field(0.33, gt=0, le=1, description="a frame that judged this share of a candidate has its "
                              "full say; less, proportionally less")
     least_view: float = Field(0.05, ge=0, lt=1, description="a frame that judged less of a candidate has no say")
+    outline: bool = Field(True, description="the frames' 'defect' is discounted by the share of the candidate's "
+                          "outline they saw as its own (not a frame's edge, nor the wall's end in it): merge._evidence")
 
 
 def view_weight(judged_share: float, cfg: FusionConfig) -> float:

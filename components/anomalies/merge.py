@@ -41,6 +41,7 @@ class Footprint:
     reliability: float  # of its 2-D evidence (its light)
     placed: np.ndarray | None = None  # per such cell: share of its flagged pixels whose depth was measured
     capture_id: str = ""
+    cut: np.ndarray | None = None  # flat indices of the flagged cells where its region's outline was its own edge
 
     def placed_share(self, cells: np.ndarray) -> float:
         """Of its flagged cells among ``cells``, the share it placed by measured depth (1: all)."""
@@ -90,14 +91,17 @@ class SurfaceVotes:
 
     def add(self, mask: np.ndarray, valid: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray,
             world_from_camera: np.ndarray, reliability: float = 1.0, coverage: np.ndarray | None = None,
-            residual_mm: np.ndarray | None = None, measured: np.ndarray | None = None, capture_id: str = "") -> None:
+            residual_mm: np.ndarray | None = None, measured: np.ndarray | None = None, capture_id: str = "",
+            cut: np.ndarray | None = None) -> None:
         """One frame: its wall pixels (``valid``, their ``depth`` the fused one) and, among them,
         its anomaly pixels (``mask``; ``coverage``: how much of each the anomaly covers, for areas).
         ``measured``: the pixels whose depth the sensor measured (the rest were filled from the
-        wall's plane: placed on the wall by assumption)."""
+        wall's plane: placed on the wall by assumption); ``cut``: the anomaly pixels where its outline is the
+        frame's edge (``edges.cut_pixels``)."""
         points, pixel = lift_pixels(depth, K, D, world_from_camera, valid)
         flagged = mask.ravel()[pixel]
         by_depth = measured.ravel()[pixel] if measured is not None else np.ones(len(pixel), bool)
+        at_cut = cut.ravel()[pixel] if cut is not None else np.zeros(len(pixel), bool)
         cover = (coverage if coverage is not None else mask).ravel()[pixel].astype(np.float64)
         residual = residual_mm.ravel()[pixel] if residual_mm is not None else np.full(len(pixel), np.nan)
         # near the edge of what a frame saw, an anomaly is cut and its edges do not close: a frame
@@ -148,8 +152,9 @@ class SurfaceVotes:
             cells = np.flatnonzero(flagged_in | (area_in > 0))
             placed_in = np.bincount(cell[on & by_depth[idx]], minlength=size)
             placed = np.where(flagged_in[cells] > 0, placed_in[cells] / np.maximum(flagged_in[cells], 1), 1.0)
+            cut_cells = np.unique(cell[on & at_cut[idx]])
             self.footprints[k].append(Footprint(hull, centre, cells, area_in[cells], hit[cells], float(reliability),
-                                                placed, capture_id))
+                                                placed, capture_id, cut_cells))
 
     @staticmethod
     def _centre(surface: Surface, world_from_camera: np.ndarray) -> tuple[float, float]:
@@ -220,16 +225,22 @@ class SurfaceVotes:
         by the share it flagged of what it judged, its say discounted by how much of the candidate
         that part is (``fusion.view_weight``: a stain cut by every frame's edge is a quarter in each
         of four frames, and four quarters say as much as one frame seeing it whole), and the
-        relief over it. Two more discounts, for what a frame could not know:
+        relief over it. More discounts, for what a frame could not know:
         - its "defect" by the share of its flagged pixels there it placed by measured depth: the
           rest (the stereo's holes, the D415's left band) lie on the wall's plane by assumption,
           and where the wall ends in them the background beyond it is lifted onto that plane;
+        - every frame's "defect" by the share of the candidate's outline some frame flagging it saw
+          as its own (``_outline_seen``): where a frame's edge, or the wall's end in it, closed its
+          region, the outline is the frame's, and a shadow's straight line across a frame's corner
+          closes a triangle as a stain cut there does (four frames each seeing a quarter of a stain
+          saw all of its outline between them: ``tests/test_anomalies.py``);
         - its "clear" by how much of the detector's least area (``min_area_mm2``) the part it judged
           is: a piece smaller than that is not flagged even where it is an anomaly (seed 11's
           crack_00: a frame that judged 15 % of it, 53 mm², outvoted the one frame seeing it whole)."""
         cells = np.flatnonzero(region.ravel())
         rows, cols = np.divmod(cells, surface.width)
         frames = []
+        outline = self._outline_seen(surface, region, k) if self.fusion.outline else 1.0
         for f in self.footprints[k]:
             judged = f.judges(rows, cols)
             weight = view_weight(judged.sum() / len(cells), self.fusion)
@@ -237,7 +248,7 @@ class SurfaceVotes:
                 continue
             share = float(np.isin(cells[judged], f.flagged).mean())
             if share >= self.fusion.flagged_share:
-                knew = f.placed_share(cells)
+                knew = f.placed_share(cells) * outline
             else:
                 knew = min(1.0, area_mm2 * judged.mean() / self.min_area_mm2) if self.min_area_mm2 > 0 else 1.0
             if knew > 0:
@@ -246,6 +257,39 @@ class SurfaceVotes:
         m, conflict, accepted = fuse(frames, relief_share, self.fusion)
         return {"relief_share": min(relief_share, 1.0), "belief": m.belief, "plausibility": m.plausibility,
                 "conflict": conflict, "sources": len(frames) + 1, "accepted": accepted}
+
+    def _outline_seen(self, surface: Surface, region: np.ndarray, k: int, cut_cells: int = 2, reach_cells: int = 15) -> float:
+        """The share of the outline of what the frames flagged of the candidate (their flagged cells
+        within ``reach_cells`` of it: the blend trims a region's edges by a few cells) that some frame
+        flagged away from where its own region's outline was its edge (``Footprint.cut``, within
+        ``cut_cells``): where one frame's edge cut a stain another's view goes on past it, and that
+        outline is the stain's; a triangle only one frame's corner closed keeps the frame's edge."""
+        rows, cols = np.nonzero(region)
+        pad = reach_cells + cut_cells + 2
+        r0, c0 = max(int(rows.min()) - pad, 0), max(int(cols.min()) - pad, 0)
+        r1, c1 = min(int(rows.max()) + pad + 1, surface.height), min(int(cols.max()) + pad + 1, surface.width)
+        near = cv2.dilate(region[r0:r1, c0:c1].astype(np.uint8), np.ones((2 * reach_cells + 1,) * 2, np.uint8)) > 0
+
+        def placed(flat: np.ndarray | None) -> np.ndarray:
+            out = np.zeros(near.shape, np.uint8)
+            if flat is None or not len(flat):
+                return out
+            r, c = np.divmod(flat, surface.width)
+            inside = (r >= r0) & (r < r1) & (c >= c0) & (c < c1)
+            out[r[inside] - r0, c[inside] - c0] = 1
+            return out
+
+        union, own = np.zeros(near.shape, bool), np.zeros(near.shape, bool)
+        grow = np.ones((2 * cut_cells + 1,) * 2, np.uint8)
+        for f in self.footprints[k]:
+            flagged = (placed(f.flagged) > 0) & near
+            if not (flagged & region[r0:r1, c0:c1]).any():
+                continue
+            union |= flagged
+            own |= flagged & ~(cv2.dilate(placed(f.cut), grow) > 0)
+        u = union.astype(np.uint8)
+        rim = union & (cv2.erode(u, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0)
+        return float((rim & own).sum() / max(rim.sum(), 1)) if rim.any() else 1.0
 
     def _views(self, k: int, surface: Surface, region: np.ndarray) -> list[AnomalyView]:
         """The frames the region's cells were blended from (``_mask``), each by its share of the

@@ -59,7 +59,8 @@ class AnomalyPipeline:
         regions = detect(rgb, fused, K, self.config.edges, exclude=off_wall)
         residual = self.residual(depth, fused, K)
         self.votes.add(regions.mask, regions.valid, fused, K, D, world_from_camera, regions.reliability,
-                       regions.coverage, residual, measured=np.isfinite(depth) & (depth > 0), capture_id=capture_id)
+                       regions.coverage, residual, measured=np.isfinite(depth) & (depth > 0), capture_id=capture_id,
+                       cut=regions.cut)
         return regions, fused, readings
 
     def residual(self, stereo: np.ndarray, fused: np.ndarray, K: np.ndarray) -> np.ndarray:
