@@ -5,7 +5,9 @@ The sources, one mass function each (``dempster.Mass``):
 - every frame that saw the candidate: it flagged (at least ``flagged_share`` of the candidate's
   cells it judged) -> {defect}, else -> {clear}, with ``frame_strength``, discounted by the frame's
   lighting reliability (``edges.lighting_reliability``: a frame under a harsh, shadowed light says
-  less) and by how much of the candidate it judged (``view_weight``);
+  less) and by how much of the candidate it judged (``view_weight``); its "defect" also by what
+  ``merge`` knows the frame could not (``SurfaceVotes._evidence``: pixels put on the wall by
+  assumption, an outline that was a frame's edge);
 - the 3-D relief (sharp depth changes in the fused stereo + laser depth) over the candidate: where
   at least ``relief_share`` of it stands out -> {defect} with ``relief_strength``; flat -> {clear}
   with only ``flat_strength``: discoloration is flat, so flatness is weak evidence.
