@@ -311,7 +311,7 @@ def test_a_walls_edge_its_flying_pixels_and_a_step_across_the_frame_corner_give_
     assert not off[head].any() and kept[180, 300] == pytest.approx(4.0, abs=0.8)
 
 
-def _votes_of(frames, h: int = 120, w: int = 200):
+def _votes_of(frames, h: int = 120, w: int = 200, **votes_config):
     """A 1 mm surface of ``h`` x ``w`` cells and the result of its votes from ``frames``: (first
     column it could judge, its optical axis's cell, its flagged cells (bool, h x w), placed share of
     each). Returns (result, surface)."""
@@ -320,7 +320,7 @@ def _votes_of(frames, h: int = 120, w: int = 200):
 
     surface = Surface("wall", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0]),
                       0.001, w, h)
-    votes = SurfaceVotes([surface])
+    votes = SurfaceVotes([surface], **votes_config)
     rows, cols = np.mgrid[0:h, 0:w]
     for c0, centre, flagged, placed in frames:
         hull = np.array([[[c0, 0]], [[w - 1, 0]], [[w - 1, h - 1]], [[c0, h - 1]]], np.int32)
@@ -354,6 +354,29 @@ def test_a_false_patch_the_vote_joined_to_a_stain_is_its_own_candidate(patch_bes
     assert np.allclose(s.centroid_m, surface.world(np.array([60.0]), np.array([60.0]))[0], atol=1e-4)
     if patch_beside:
         assert np.array_equal(labels == found[1].label, patch) and found[1].area_mm2 == pytest.approx(patch.sum(), rel=0.03)
+
+
+@pytest.mark.parametrize("reach_m", [0.003, None])
+def test_a_line_one_frame_joined_to_a_crack_and_the_blend_dropped_is_not_in_the_cracks_area(reach_m):
+    """Seed 7's crack_01 runs 1.5-3 cm beside the seam between two boards, and the one frame that
+    saw its lower half took the seam's line for a crack too: the plain vote joined the two, the
+    blend dropped the line (the frames beside it saw it and did not flag it), but the line's
+    flagged area still counted in the crack's (+9 %). Here a 3 x 160 mm crack (480 mm²) that two
+    frames flag, and a line 10 mm from it that only the one farther off flags (the plain vote, one
+    of two, joins it; the blend, weighted to the nearer frame, drops it): the crack's area is the
+    frames' within ``area_reach_m`` (3 mm) of its cells. The twin, without the reach: the line's
+    share of the blend counts (528 mm², +10 %)."""
+    rows, cols = np.mgrid[0:120, 0:200]
+    crack = (np.abs(rows - 60) <= 1) & (cols >= 20) & (cols < 180)
+    line = (rows == 70) & (cols >= 10) & (cols < 190)
+    frames = [(0, (60.0, 300.0), crack | line, 1.0), (0, (60.0, 100.0), crack, 1.0)]
+    result, _ = _votes_of(frames, area_reach_m=reach_m)
+    (a,) = result.anomalies
+    assert a.kind == "crack" and np.array_equal(result.mask(0) == a.label, crack)  # the line is not its cells
+    if reach_m is None:
+        assert a.area_mm2 > 1.05 * crack.sum()
+    else:
+        assert a.area_mm2 == pytest.approx(crack.sum(), rel=0.01)
 
 
 @pytest.mark.parametrize("placed", [0.0, 1.0])

@@ -71,7 +71,7 @@ class SurfaceVotes:
     def __init__(self, surfaces: list[Surface], assign_m: float = 0.06, vote: float = 0.5, max_normal_deg: float = 30.0,
                  judge_margin_px: int = 12, feather_m: float = 0.3, join_m: float = 0.015,
                  min_area_mm2: float = 150.0, crack_width_mm: float = 12.0, fusion: FusionConfig = FusionConfig(),
-                 relief_config: ReliefConfig = ReliefConfig(), align_m: float = 0.0):
+                 relief_config: ReliefConfig = ReliefConfig(), align_m: float = 0.0, area_reach_m: float | None = None):
         self.surfaces = surfaces
         self.fusion = fusion
         self.cos_normal = float(np.cos(np.radians(max_normal_deg)))
@@ -80,6 +80,7 @@ class SurfaceVotes:
         self.join_cells = 2 * int(round(join_m / 2 / surfaces[0].px_m)) + 1 if surfaces else 1
         self.assign_m, self.vote = assign_m, vote
         self.align_cells = int(round(align_m / surfaces[0].px_m)) if surfaces else 0
+        self.area_reach_cells = None if area_reach_m is None or not surfaces else int(round(area_reach_m / surfaces[0].px_m))
         self.min_area_mm2, self.crack_width_mm = min_area_mm2, crack_width_mm
         self.seen = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
         self.hits = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
@@ -330,8 +331,12 @@ class SurfaceVotes:
         blended: each cell near it is the frames' vote, each frame weighted by how near its optical
         axis it saw the cell (``feather_m``: near a frame's edge an anomaly is cut and its outline
         least sure), and its area the same weighting, and the frames' light, of their flagged wall
-        area there. The plain vote only said where to look. Returns the cells, each cell's area
-        (mm², over ``near``) and the flagged cells of each frame that flagged some of ``near``."""
+        area there. The plain vote only said where to look. The area is the frames' only within
+        ``area_reach_m`` of the blended cells (the frames' misregistration): farther, a frame's
+        flagged pixels are something else its region joined (seed 7: a board's seam 1.5-3 cm beside
+        crack_01, one frame's 141-pixel line, +9 % of the crack's area; stains move by 0.3 % or
+        less). Returns the cells, each cell's area (mm², over ``near``) and the flagged cells of
+        each frame that flagged some of ``near``."""
         rows, cols = np.nonzero(near)
         r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
         h, w = r1 - r0, c1 - c0
@@ -367,8 +372,12 @@ class SurfaceVotes:
         answer = judged & (yes >= self.vote * total) & local_near
         region = np.zeros(near.shape, bool)
         region[r0:r1, c0:c1] = answer
+        counted = judged & local_near
+        if self.area_reach_cells is not None:
+            reach = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * self.area_reach_cells + 1,) * 2)
+            counted &= cv2.dilate(answer.astype(np.uint8), reach) > 0
         cell_area = np.zeros(near.shape)
-        cell_area[r0:r1, c0:c1] = np.where(judged & local_near, area / np.maximum(area_weight, 1e-9), 0.0)
+        cell_area[r0:r1, c0:c1] = np.where(counted, area / np.maximum(area_weight, 1e-9), 0.0)
         return region, cell_area, [f.flagged for f in frames if np.isin(near_cells, f.flagged).any()]
 
     def _thin(self, surface: Surface, voted: np.ndarray) -> bool:
