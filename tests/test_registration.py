@@ -229,3 +229,44 @@ def test_a_screw_is_placed_from_one_sighting_per_frame_clear_of_the_images_borde
     everything = DefectMapper(LocalModel(), np.eye(4), 1.0, DefectConfig(border_radii=0.0),
                               planes=[((0, -1.0, 0), (0.5, 1.6, 0.5))])
     assert np.linalg.norm(np.array(everything.screws(dets, frames, "screws")[0].position_m) - true) > 1.5e-3
+
+
+@pytest.mark.parametrize("calibrated", [True, False])
+def test_the_registrar_measures_the_geometry_again_through_each_frames_calibrated_pose(calibrated):
+    """Two frames of a flat 1.5 x 1.2 m wall, the second one's believed pose 6 mm off the wall
+    (an arm origin's error at its posture): through the self-calibration, each frame's points
+    moved by the correction at its own joints, the wall is flat again (nothing beyond a 2 mm
+    threshold, the largest displacement under a millimetre). The twin, through the believed
+    poses: the 6 mm step between the frames is measured as unevenness (the PCA plane tilts into
+    it: a fifth of the wall beyond 2 mm, the largest 3 mm)."""
+    from types import SimpleNamespace
+
+    from components.registration.node import Registrar
+    from schemas.header import Header
+    from schemas.planning import Patch, SurfacePatches
+    from schemas.site import NominalSurface
+
+    face = NominalSurface(id="wall_a", start_m=(2.1, 1.6), end_m=(3.6, 1.6), height_m=1.2)
+    s, t = np.meshgrid(np.arange(0.0, 1.5, 0.004), np.arange(0.0, 1.2, 0.004))
+    wall = face.point(s.ravel(), t.ravel()).reshape(-1, 3)
+    wall += np.random.default_rng(0).normal(0.0, 0.0003, wall.shape)  # the stereo's noise
+    left = wall[:, 0] < 2.85
+    off = np.eye(4)
+    off[1, 3] = -0.006  # frame b's believed points 6 mm in front of the wall
+    node = Registrar.__new__(Registrar)  # the geometry step only: no bus
+    node.config = Registrar.Config()
+    node.mission = SimpleNamespace(nodes=[SimpleNamespace(name="geometry")],
+                                   node=lambda name: SimpleNamespace(config={"threshold_mm": 2.0}))
+    node.patches = SurfacePatches(source="fine", patches=[Patch.of_nominal(0, face)], chosen=[0])
+    node.views = {"a": wall[left], "b": transform_points(off, wall[~left])}
+    node.joints = {"a": [0.0], "b": [1.0]}
+    node.log = lambda *args, **kwargs: None
+    corrections = {0.0: np.eye(4), 1.0: np.linalg.inv(off)}
+    along = SimpleNamespace(calibration=SimpleNamespace(applied=True, correction=lambda q: corrections[q[0]]))
+    report, flatness = node._measure_geometry(along if calibrated else None, Header(stamp_ns=0, frame_id="world"))
+    (surface,) = report.surfaces
+    assert report.registered and len(flatness.data)
+    if calibrated:
+        assert surface.not_flat_fraction < 0.01 and surface.max_deviation_mm < 1.0, surface
+    else:
+        assert surface.not_flat_fraction > 0.15 and surface.max_deviation_mm > 2.5, surface  # the plane tilts into the step
