@@ -117,16 +117,14 @@ def bench_anomalies(unit, shots) -> dict:
     from components.anomalies.pipeline import AnomalyPipeline, PipelineConfig
     from components.sensing.depth import fused_depth
     from components.anomalies.creases import creases
-    from components.anomalies.grid import Surface
-    from components.anomalies.merge import SurfaceVotes
     from schemas.planning import Patch
     from schemas.site import NominalSurface
 
     K, D = unit.published_K, unit.published_D
     face = NominalSurface(id="wall_a", start_m=(2.1, 1.6), end_m=(3.6, 1.6), height_m=1.98)
     cfg = PipelineConfig()
-    votes = SurfaceVotes([Surface.of_patch("wall_a", Patch.of_nominal(0, face), cfg.mm_per_px, cfg.margin_m)])
-    pipe = AnomalyPipeline(cfg, [])  # its 3-D residual step alone
+    pipe = AnomalyPipeline(cfg, [("wall_a", Patch.of_nominal(0, face))])
+    votes = pipe.votes  # the product's merge (its config: alignment, area reach, fusion), timed step by step
     steps = {k: [] for k in ("paper_2d", "fused_depth", "creases", "detect", "residual", "merge", "total")}
     for rgb, depth, T in shots:
         t0 = time.perf_counter()

@@ -140,6 +140,13 @@ def detection(d: dict) -> list[str]:
            f"| CNN per crop, batched (a frame's candidates at once) | {s['cnn_ms_per_crop_batched']:.2f} | one at a time: "
            f"{s['cnn_ms_per_crop_one_by_one']:.2f} ms ({s['batching_speedup']:.1f}x) |",
            f"| geometry detector on {g['points'] / 1e6:.1f} M dense points (once, after the scan) | {1e3 * g['s']:.0f} | |"]
+    if "anomalies" in d:
+        a = d["anomalies"]
+        m = a["ms_median"]
+        out.append(f"| anomaly pipeline, one close {a['width']}x{a['height']} frame (median of {a['frames']}) | "
+                   f"{m['total']:.0f} | paper's 2-D steps alone {m['paper_2d']:.0f}; fused depth {m['fused_depth']:.0f}, "
+                   f"creases {m['creases']:.0f}, detect {m['detect']:.0f}, 3-D residual {m['residual']:.0f}, merge onto "
+                   f"the 1 mm grid {m['merge']:.0f}; the final merge {a['merge_at_end_ms']:.0f} once |")
     if "stage3" in d:
         st = d["stage3"]
         out.append(f"| stage 3: one view (move + capture), wall | {1e3 * st['wall_s_per_view']:.0f} | keeps up: "
