@@ -160,11 +160,15 @@ def cut_pixels(mask: np.ndarray, valid: np.ndarray) -> np.ndarray:
     as a stain cut by that corner does (seed 11: the lit side of the arm's shadow at wall_a's free
     end, in one frame only): what the frames saw of a candidate's outline is weighed in
     ``merge.SurfaceVotes._evidence``."""
-    m = mask.astype(np.uint8)
-    inner = cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
     off = cv2.dilate((~valid).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     off[0, :] = off[-1, :] = off[:, 0] = off[:, -1] = True
-    return (m > 0) & (inner == 0) & off
+    return rim(mask) & off
+
+
+def rim(mask: np.ndarray) -> np.ndarray:
+    """``mask``'s outline: its pixels with a neighbour (8-connected) outside it or past the array's border."""
+    m = mask.astype(np.uint8)
+    return (m > 0) & (cv2.erode(m, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0)
 
 
 def light_ratio(rgb: np.ndarray, board: np.ndarray) -> float:

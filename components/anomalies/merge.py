@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from components.anomalies.creases import facing
-from components.anomalies.edges import pixel_area_mm2
+from components.anomalies.edges import pixel_area_mm2, rim
 from components.anomalies.fusion import FusionConfig, fuse, view_weight
 from components.anomalies.grid import Surface, lift_pixels, shifted
 from components.anomalies.relief import ReliefConfig, relief_map
@@ -288,9 +288,8 @@ class SurfaceVotes:
                 continue
             union |= flagged
             own |= flagged & ~(cv2.dilate(placed(f.cut), grow) > 0)
-        u = union.astype(np.uint8)
-        rim = union & (cv2.erode(u, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0) == 0)
-        return float((rim & own).sum() / max(rim.sum(), 1)) if rim.any() else 1.0
+        outline = rim(union)
+        return float((outline & own).sum() / outline.sum()) if outline.any() else 1.0
 
     def _views(self, k: int, surface: Surface, region: np.ndarray) -> list[AnomalyView]:
         """The frames the region's cells were blended from (``_mask``), each by its share of the
