@@ -187,3 +187,18 @@ def test_the_surface_offset_removed_from_a_crack_mask_is_the_one_shift_that_lays
     # beyond the search the offset is not found, and an empty side is no offset
     assert surface_offset(truth, shifted(truth, 8, 0), 5) != (-8, 0)
     assert surface_offset(truth, np.zeros_like(truth), 5) == (0, 0)
+
+
+def test_what_a_strict_mask_iou_asks_is_measured_on_the_truth_moved_one_millimetre():
+    from components.evaluate.anomalies import perfect_iou
+
+    crack = np.zeros((60, 80), bool)
+    crack[10:50, 20:24] = True  # 4 mm wide, 40 long, 1 mm cells
+    # across: 3 of 5 columns shared (0.6); along: 39 of 41 rows (0.95)
+    assert perfect_iou(crack, 1.0) == pytest.approx((0.6 * 2 + 39 / 41 * 2) / 4)
+    stain = np.zeros((200, 200), bool)
+    stain[20:180, 20:180] = True  # 160 mm square: a millimetre costs it little
+    assert perfect_iou(stain, 1.0) > 0.98 > perfect_iou(crack, 1.0)
+    # half-millimetre cells: the move is two cells, the same millimetre
+    fine = np.kron(crack, np.ones((2, 2), bool))
+    assert perfect_iou(fine, 0.5) == pytest.approx(perfect_iou(crack, 1.0))

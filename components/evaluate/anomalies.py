@@ -15,7 +15,11 @@ may reduce; and one with the surface's common offset removed (``surface_offset``
 cell shift, within ``max_offset_mm``, that best lays all of a surface's detected cells on its truth
 cells, as trajectory benchmarks align before they measure): what is left is the segmentation's and
 the frames' disagreement, not where the robot believed the wall was. The strict IoU is the one
-judged. A detection overlapping no truth anomaly is false.
+judged; beside it, what it asks (``perfect_iou_1mm``): the IoU the truth mask itself keeps when
+moved 1 mm along the surface (the mean of the four moves along s and t). A crack 3-6 mm wide keeps
+0.4-0.75 of it, so a strict IoU of 0.7 asks that the crack be placed to about a millimetre, the
+absolute accuracy of a calibrated arm (``schemas.robot.RobotSpec``). A detection overlapping no
+truth anomaly is false.
 
     python -m components.evaluate.anomalies RUN_DIR [TOPIC]
 """
@@ -111,6 +115,14 @@ def surface_offset(truth: np.ndarray, detected: np.ndarray, max_cells: int) -> t
     return max(shifts, key=lambda rc: int((truth & shifted(detected, *rc)).sum()))
 
 
+def perfect_iou(T: np.ndarray, mm_per_px: float, move_mm: float = 1.0) -> float:
+    """The IoU a perfect mask keeps ``move_mm`` off along the surface: the truth against itself
+    moved by whole cells along s and t (both signs), the mean of the four."""
+    n = max(1, int(round(move_mm / mm_per_px)))
+    moves = [shifted(T, dr, dc) for dr, dc in ((n, 0), (-n, 0), (0, n), (0, -n))]
+    return float(np.mean([(T & m).sum() / max((T | m).sum(), 1) for m in moves]))
+
+
 def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple], min_seen: float = 0.5,
             decision: str | None = None, tolerance_mm: float = 2.0, max_offset_mm: float = 5.0) -> dict:
     """``decision``: None, the detector's own (its ``accepted``); "2d", every candidate of the 2-D vote."""
@@ -142,6 +154,7 @@ def compare(dets: AnomalyDetections, truth: InspectionReport, faces: list[tuple]
                          "detections": [a.id for a in over], "kinds": [a.kind for a in over], "iou": iou,
                          f"iou_{tolerance_mm:g}mm": near, "iou_aligned": aligned,
                          "surface_offset_mm": [v * grid.mm_per_px for v in offset],
+                         "perfect_iou_1mm": perfect_iou(T, grid.mm_per_px),
                          "area_truth_mm2": true_area.get(anomaly_id), "area_mm2": area,
                          "area_error": area / true_area[anomaly_id] - 1 if over else -1.0, "seen": seen_share})
     false = [a.id for a in dets.accepted if a.id not in used]

@@ -155,10 +155,13 @@ def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets,
         out.append(Row("anomalies", f"{a.id}: position", "0", f"{1e3 * dist:.1f} mm", f"{1e3 * dist:.1f} mm",
                        f"≤ {t.position_mm} mm", 1e3 * dist <= t.position_mm))
         if ious is not None and a.id in ious:
-            iou, aligned = ious[a.id] if isinstance(ious[a.id], tuple) else (ious[a.id], None)
+            iou, aligned, perfect = (tuple(ious[a.id]) + (None, None))[:3] if isinstance(ious[a.id], tuple) \
+                else (ious[a.id], None, None)
             shown = f"{iou:.3f}" + (f" ({aligned:.3f} with the surface's offset removed)" if aligned is not None else "")
+            # what the target asks: the truth itself, 1 mm off, keeps this much
+            asks = f" (the truth 1 mm off: {perfect:.2f})" if perfect is not None else ""
             out.append(Row("anomalies", f"{a.id}: mask IoU", "1", shown, f"{iou - 1:+.3f}",
-                           f"≥ {t.anomaly_iou}", iou >= t.anomaly_iou))
+                           f"≥ {t.anomaly_iou}{asks}", iou >= t.anomaly_iou))
     false = [m.id for m in report.anomalies if m.id not in used]
     out.append(Row("anomalies", "false", "0", str(len(false)), ", ".join(false) or "0", "0", not false))
     return out
@@ -199,7 +202,7 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
         dets = max(found, key=lambda d: d.registered, default=None)  # the report's masks: the registrar's
         if dets is not None:
             res = compare(dets, truth, truth_faces(run_dir))
-            rows += anomaly_rows(report, truth, t, {r["truth"]: (r["iou"], r["iou_aligned"]) for r in res["anomalies"]},
+            rows += anomaly_rows(report, truth, t, {r["truth"]: (r["iou"], r["iou_aligned"], r["perfect_iou_1mm"]) for r in res["anomalies"]},
                                  {r["truth"] for r in res["anomalies"]})
             rows.append(volumetric_row(dets, truth, t))
             unseen = [f"{u['truth']} ({u['seen']:.0%} seen)" for u in res["unseen"]]
