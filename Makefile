@@ -4,7 +4,7 @@ PY      := $(VENV)/bin/python
 QAM     := $(VENV)/bin/qam
 STAMP   := $(VENV)/.bootstrapped
 JS      := tests/js/node_modules/.installed
-MISSION ?= missions/default.yaml
+MISSION ?= missions/inspect.yaml
 PYTEST_ARGS ?=
 
 .PHONY: all bootstrap run test bench clean-recordings
@@ -32,6 +32,7 @@ bench: bootstrap
 	$(PY) bench/bus.py
 	$(PY) bench/recorder.py --seconds 60
 	$(PY) bench/sim.py --baseline 0ec05ce
+	$(PY) bench/map_collision.py --baseline dbdd0b7
 	$(PY) bench/mapping.py --run-mission
 	$(PY) bench/detection.py
 	$(PY) bench/registration.py

@@ -14,7 +14,6 @@ import argparse
 import json
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -23,7 +22,7 @@ sys.path.insert(0, str(REPO))
 
 import numpy as np  # noqa: E402
 
-from bench.common import write_result  # noqa: E402
+from bench.common import worktree, write_result  # noqa: E402
 from components.arm.collision import CollisionChecker  # noqa: E402
 from components.arm.kinematics import Kinematics  # noqa: E402
 from components.arm.trajectory import Limits, Planner  # noqa: E402
@@ -50,16 +49,10 @@ def rate(fn, repeat: int) -> dict:
 
 def baseline(rev: str, repeat: int) -> dict:
     """The same benchmark at commit ``rev``, in a temporary git worktree."""
-    with tempfile.TemporaryDirectory(prefix="qam-bench-baseline-") as tmp:
-        work = Path(tmp) / "tree"
-        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(work), rev], check=True,
-                       capture_output=True)
-        try:
-            subprocess.run([sys.executable, str(work / "bench" / "sim.py"), "--repeat", str(repeat)], check=True,
-                           cwd=work, capture_output=True)
-            return json.loads((work / "bench" / "results" / "sim.json").read_text())
-        finally:
-            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(work)], capture_output=True)
+    with worktree(rev) as work:
+        subprocess.run([sys.executable, str(work / "bench" / "sim.py"), "--repeat", str(repeat)], check=True,
+                       cwd=work, capture_output=True)
+        return json.loads((work / "bench" / "results" / "sim.json").read_text())
 
 
 def median_of(runs: list[dict]) -> dict:

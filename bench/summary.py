@@ -76,6 +76,22 @@ def sim(d: dict) -> list[str]:
     return out
 
 
+def map_collision(d: dict) -> list[str]:
+    base = d.get("baseline")
+    out = [f"**Arm against the map** (`bench/map_collision.py`: the arm controller's `MapCollision`, "
+           f"a body of {d['body_points']} points in the 5 cm and 2 cm grids, {d['paths']} trajectories of 100 samples"
+           + (f", median of {base['rounds']} runs interleaved with the code at {base['commit']}" if base else "") + "):", "",
+           "| what | ms | " + (f"before ({base['commit']}), ms | before / after |" if base else ""),
+           "|---|---|" + ("---|---|" if base else "")]
+    for key, what in (("states_ms", "one body's voxels and states (`_Layer.states`)"),
+                      ("blocked_ms_per_sample", "`blocked()`, per trajectory sample")):
+        row = f"| {what} | {d[key]:.3f} |"
+        if base:
+            row += f" {base[key]:.3f} | {base[key] / d[key]:.2f}x |"
+        out.append(row)
+    return out
+
+
 def mapping(d: dict) -> list[str]:
     i, f, n = d["integration"], d["frontiers"], d["nbv_scoring"]
     out = ["**Mapping and planning** (`bench/mapping.py`, one run):", "",
@@ -174,7 +190,8 @@ def registration(d: dict) -> list[str]:
 
 def main() -> None:
     parts = []
-    for name, fn in (("bus", bus), ("codecs", codecs), ("recorder", recorder), ("sim", sim), ("mapping", mapping),
+    for name, fn in (("bus", bus), ("codecs", codecs), ("recorder", recorder), ("sim", sim), ("map_collision", map_collision),
+                     ("mapping", mapping),
                      ("detection", detection), ("registration", registration)):
         d = _load(name)
         if d is not None:

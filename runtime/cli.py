@@ -33,7 +33,7 @@ def _console() -> Console:
 
 
 @app.command()
-def run(mission: Optional[Path] = typer.Argument(None, help="mission file (default: missions/default.yaml)"),
+def run(mission: Optional[Path] = typer.Argument(None, help="mission file (default: missions/inspect.yaml, the whole inspection)"),
         out: Optional[Path] = typer.Option(None, "--out", help="run folder (default: recordings/<mission>-<UTC>)"),
         seed: Optional[int] = typer.Option(None, "--seed", help="override the mission seed"),
         duration: Optional[float] = typer.Option(None, "--duration", help="override duration_s (sim seconds)"),

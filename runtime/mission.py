@@ -15,7 +15,7 @@ from runtime.errors import MissionError
 from schemas.mission import Mission, NodeSpec
 
 BUILTIN_CLOCK = "components.clock.node:Clock"
-DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "missions" / "default.yaml"
+DEFAULT_MISSION = Path(__file__).resolve().parent.parent / "missions" / "inspect.yaml"  # the whole inspection: `make run`, `qam run`
 
 
 def load_component(path: str):

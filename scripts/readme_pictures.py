@@ -17,14 +17,15 @@ from components.arm.kinematics import Kinematics  # noqa: E402
 from components.scene.generator import generate  # noqa: E402
 from components.sim.pictures import Snapshot  # noqa: E402
 from components.sweep.node import look_at_face  # noqa: E402
-from runtime.mission import DEFAULT_MISSION, parse_mission  # noqa: E402
+from runtime.mission import parse_mission  # noqa: E402
 
 OUT = REPO / "docs" / "images"
 
 
 def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
-    mission = parse_mission(DEFAULT_MISSION.read_text(), str(DEFAULT_MISSION))
+    sweep = REPO / "missions" / "sweep.yaml"  # the scene of every mission at seed 7; look_at_face is the sweep's
+    mission = parse_mission(sweep.read_text(), str(sweep))
     scene = generate(mission.scene, mission.seed)
     kin = Kinematics()
     import pinocchio as pin

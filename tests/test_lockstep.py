@@ -28,7 +28,7 @@ def assert_identical(a: dict, b: dict) -> None:
 
 
 def _twin(tmp_path_factory, mission: str, timeout: float):
-    # unpaced: lockstep makes the run the same at any pace (default.yaml is paced at 2x for `make run`)
+    # unpaced: lockstep makes the run the same at any pace (sweep.yaml is paced at 2x to be watched)
     text = re.sub(r"real_time_factor: [0-9.]+", "real_time_factor: null", (REPO / "missions" / mission).read_text())
     runs = []
     for i in range(2):
@@ -44,8 +44,8 @@ def small_twins(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def default_twins(tmp_path_factory):
-    return _twin(tmp_path_factory, "default.yaml", 600)
+def sweep_twins(tmp_path_factory):
+    return _twin(tmp_path_factory, "sweep.yaml", 600)
 
 
 def test_lockstep_twin_runs_are_byte_identical(small_twins):
@@ -55,12 +55,12 @@ def test_lockstep_twin_runs_are_byte_identical(small_twins):
     assert_identical(a, b)
 
 
-def test_the_default_mission_in_lockstep_is_byte_identical_twice(default_twins):
-    assert_identical(*(data_topics(r) for r in default_twins))
+def test_the_sweep_mission_in_lockstep_is_byte_identical_twice(sweep_twins):
+    assert_identical(*(data_topics(r) for r in sweep_twins))
 
 
-def test_verify_without_a_node_list_covers_every_node(default_twins):
-    proc = qam("replay", str(default_twins[0]), "--verify", timeout=600)
+def test_verify_without_a_node_list_covers_every_node(sweep_twins):
+    proc = qam("replay", str(sweep_twins[0]), "--verify", timeout=600)
     text = proc.stdout + proc.stderr
     assert proc.returncode == 0, text
     for node in ("sim", "arm", "sweep"):

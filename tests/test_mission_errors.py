@@ -59,10 +59,10 @@ def test_valid_missions_validate():
 def test_validate_checks_every_file_and_fails_if_any_is_bad(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("name: bad\nnodes: [{name: x}]\n")
-    good = Path(__file__).parent.parent / "missions" / "default.yaml"
+    good = Path(__file__).parent.parent / "missions" / "sweep.yaml"
     proc = qam("validate", str(bad), str(good))
     assert proc.returncode == 2
-    assert "bad.yaml" in proc.stderr and "default.yaml: valid mission" in proc.stderr + proc.stdout
+    assert "bad.yaml" in proc.stderr and "sweep.yaml: valid mission" in proc.stderr + proc.stdout
     assert "Traceback" not in proc.stderr
 
 

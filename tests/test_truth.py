@@ -64,7 +64,7 @@ def test_truth_holders_are_the_simulator_the_scene_and_the_evaluator():
 def test_a_sealed_mission_has_everything_but_the_scene():
     from runtime.mission import load_mission
 
-    mission = load_mission(REPO / "missions" / "default.yaml")
+    mission = load_mission(REPO / "missions" / "sweep.yaml")
     sealed = mission_for(mission, "components.sweep.node:Sweep", "sweep")
     assert isinstance(sealed, SealedMission)
     assert sealed.seed == mission.seed and sealed.site == mission.site and sealed.robot == mission.robot

@@ -162,14 +162,16 @@ class MapCollision:
         flat, inside, state = c.states(pts)
         bad = (state == OCCUPIED) | ((state == UNKNOWN) if avoid_unknown else False)
         bad &= ~self._judged_fine(body, pts)
-        bad[inside] &= _not_in(flat[inside], here.coarse)
+        idx = np.flatnonzero(bad & inside)  # only the offending points are looked up among the excused
+        bad[idx] = _not_in(flat[idx], here.coarse)
         found = [(pts[bad], state[bad], ~inside[bad])]
         if self.fine is not None:
             f = self.fine
             fpts = (f.clear_body if clear else f.body).points(q)
             fflat, finside, fstate = f.states(fpts)
             fbad = fstate == OCCUPIED  # unknown or outside the fine box: the coarse grid's call
-            fbad[finside] &= _not_in(fflat[finside], here.fine)
+            fidx = np.flatnonzero(fbad & finside)
+            fbad[fidx] = _not_in(fflat[fidx], here.fine)
             if fbad.any() and len(here.coarse):
                 # what the coarse grid excuses (its voxels around the body where it is now, 5 cm each)
                 # stays excused: with the fine grid's 2 cm alone, seed 3's arm, its kit by wall_b's

@@ -1,8 +1,9 @@
-# The default mission (`make run`, `qam run`): until the planners exist, the fixed sweep.
-# The walking skeleton: the simulated robot sweeps both faces of the wall mockup, as drawn, and
+# The walking skeleton (`qam run missions/sweep.yaml`, ~3 min): the simulated robot sweeps both
+# faces of the wall mockup, as drawn (`site.nominal_surfaces`: no exploration, no planners), and
 # captures frames with the exploration and inspection cameras and the laser range finders. The
 # robot knows only its `site:` (and its own errors' magnitudes, `robot:`); the `scene:` is the truth
-# the simulator builds and the evaluator compares with. The planners of later issues replace the sweep.
+# the simulator builds and the evaluator compares with. `make run` runs missions/inspect.yaml, the paper's
+# whole inspection, where planners replace the sweep.
 name: sweep
 description: sim + arm controller + fixed inspection sweep of the L-shaped mockup (lockstep)
 seed: 7
