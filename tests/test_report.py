@@ -202,3 +202,32 @@ def test_what_a_strict_mask_iou_asks_is_measured_on_the_truth_moved_one_millimet
     # half-millimetre cells: the move is two cells, the same millimetre
     fine = np.kron(crack, np.ones((2, 2), bool))
     assert perfect_iou(fine, 0.5) == pytest.approx(perfect_iou(crack, 1.0))
+
+
+def test_an_anomaly_the_d415_can_see_from_no_sampled_pose_is_named_not_counted_as_unseen(tmp_path):
+    """The unseen-anomalies row counts what the inspection could have looked at: one hidden from the
+    D415 at every pose the scene's observable surface sampled (behind a box) is named, not counted;
+    one the D415 could see is counted; without the observable surface nothing is excused."""
+    from components.evaluate.table import unseen_anomalies_row
+    from components.scene.surfaces import Face
+
+    face = Face("wall_a", np.array([2.0, 1.6, 0.0]), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]),
+                np.array([0, -1.0, 0]), 1.0, 1.0)
+    labels = np.zeros((1000, 1000), np.uint8)  # 1 mm pixels, row 0 at the top
+    labels[880:900, 100:300] = 1  # crack_a: low, left (behind the box)
+    labels[100:120, 600:800] = 2  # crack_b: high, right
+    faces = [(face, labels, {"crack_a": 1, "crack_b": 2}, 1.0)]
+    s, t = np.meshgrid(np.arange(0.01, 1.0, 0.02), np.arange(0.01, 1.0, 0.02))
+    surfels = face.point(s, t).reshape(-1, 3)
+    behind_box = (surfels[:, 0] < 2.4) & (surfels[:, 2] < 0.3)
+    (tmp_path / "scene").mkdir()
+    unseen = [{"truth": "crack_a", "seen": 0.0}, {"truth": "crack_b", "seen": 0.2}]
+    assert not unseen_anomalies_row(tmp_path, faces, unseen).passed  # no observable surface: both count
+    np.savez(tmp_path / "scene" / "observable.npz", points=surfels, normals=np.tile([0, -1.0, 0], (len(surfels), 1)),
+             area_m2=np.full(len(surfels), 4e-4), object_index=np.zeros(len(surfels), int), names=np.array(["wall_a"]),
+             observable_kinect=np.ones(len(surfels), bool), observable_d415=~behind_box)
+    row = unseen_anomalies_row(tmp_path, faces, unseen)
+    assert row.measured == "1" and not row.passed
+    assert row.error.startswith("crack_b (20% seen)") and "hidden from the D415" in row.error and "crack_a (0%" in row.error
+    row = unseen_anomalies_row(tmp_path, faces, unseen[:1])
+    assert row.measured == "0" and row.passed

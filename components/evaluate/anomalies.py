@@ -85,6 +85,38 @@ def truth_in_grids(faces: list[tuple], grids, assign_m: float = 0.05) -> list[di
     return out
 
 
+def observable_shares(run_dir: Path, faces: list[tuple], ids, sensor: str = "d415", reach_m: float = 0.03,
+                      every: int = 3) -> dict[str, float]:
+    """Per truth anomaly of ``ids``: the share of its pixels (every ``every``-th row and column)
+    whose nearest surfel of the scene's observable surface (``scene/observable.npz``, within
+    ``reach_m``, on its face) ``sensor`` sees from some sampled reachable pose. Absent (no file, no
+    surfel near): not in the answer, so it is not excused."""
+    path = Path(run_dir) / "scene" / "observable.npz"
+    ids = set(ids)
+    if not ids or not path.exists():
+        return {}
+    from scipy.spatial import cKDTree
+
+    data = np.load(path)
+    names = [str(n) for n in data["names"]]
+    out = {}
+    for face, labels, label_of, mm_per_px in faces:
+        mine = [(i, lab) for i, lab in label_of.items() if i in ids]
+        if not mine or face.id not in names:
+            continue
+        on_face = data["object_index"] == names.index(face.id)
+        tree, seen = cKDTree(data["points"][on_face]), data[f"observable_{sensor}"][on_face]
+        px = mm_per_px / 1000
+        for anomaly_id, label in mine:
+            r, c = np.nonzero(labels[::every, ::every] == label)
+            pts = face.point((c * every + 0.5) * px, face.height_m - (r * every + 0.5) * px).reshape(-1, 3)
+            dist, near = tree.query(pts, distance_upper_bound=reach_m)
+            ok = np.isfinite(dist)
+            if ok.any():
+                out[anomaly_id] = float(seen[near[ok]].mean())
+    return out
+
+
 def evaluate(run_dir: Path, topic: str = "anomalies/anomalies", min_seen: float = 0.5, decision: str | None = None) -> dict:
     run_dir = Path(run_dir)
     dets = detections(run_dir, topic)

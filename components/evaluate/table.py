@@ -167,6 +167,24 @@ def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets,
     return out
 
 
+def unseen_anomalies_row(run_dir: Path, faces: list[tuple], unseen: list[dict]) -> Row:
+    """Truth anomalies on the inspected faces the detector's frames saw less than half of: the
+    planner's to have looked at, unless the D415 can see no part of one from any pose the scene's
+    observable surface sampled (``observable_shares``: under a tenth of it) -- what coverage leaves
+    out too. Those are named, not counted."""
+    from components.evaluate.anomalies import observable_shares
+
+    shares = observable_shares(run_dir, faces, [u["truth"] for u in unseen])
+    hidden = [u for u in unseen if shares.get(u["truth"], 1.0) < 0.1]
+    counted = [u for u in unseen if u not in hidden]
+    text = ", ".join(f"{u['truth']} ({u['seen']:.0%} seen)" for u in counted) or "0"
+    if hidden:
+        text += "; not counted, hidden from the D415 at every sampled reachable pose: " + \
+            ", ".join(f"{u['truth']} ({shares[u['truth']]:.0%} of it observable)" for u in hidden)
+    return Row("anomalies", "on the inspected faces, not seen by the detector's frames", "0", str(len(counted)),
+               text, "0", not counted)
+
+
 def volumetric_row(dets, truth: InspectionReport, t: Targets) -> Row:
     """The 3-D defects (sharp depth changes) away from every screw head: the scene has nothing else
     sharp on its faces (bulges and warps are smooth), so each is false."""
@@ -201,13 +219,12 @@ def run_rows(run_dir: Path, t: Targets = Targets()) -> list[Row]:
         found = [d for d in (detections(run_dir, topic) for topic in _topics(run_dir, "qam.AnomalyDetections")) if d]
         dets = max(found, key=lambda d: d.registered, default=None)  # the report's masks: the registrar's
         if dets is not None:
-            res = compare(dets, truth, truth_faces(run_dir))
+            faces = truth_faces(run_dir)
+            res = compare(dets, truth, faces)
             rows += anomaly_rows(report, truth, t, {r["truth"]: (r["iou"], r["iou_aligned"], r["perfect_iou_1mm"]) for r in res["anomalies"]},
                                  {r["truth"] for r in res["anomalies"]})
             rows.append(volumetric_row(dets, truth, t))
-            unseen = [f"{u['truth']} ({u['seen']:.0%} seen)" for u in res["unseen"]]
-            rows.append(Row("anomalies", "on the inspected faces, not seen by the detector's frames", "0",
-                            str(len(unseen)), ", ".join(unseen) or "0", "0", not unseen))
+            rows.append(unseen_anomalies_row(run_dir, faces, res["unseen"]))
     seen, hidden = set(), []
     if report.screws or _recorded(run_dir, "qam.ScrewDetections"):
         judged = screw_detections(run_dir)
