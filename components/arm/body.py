@@ -67,11 +67,15 @@ class RobotBody:
     def points(self, q: np.ndarray) -> np.ndarray:
         """(n, 3) world points of the body at configuration ``q``."""
         pin.updateGeometryPlacements(self.kin.model, self.kin.data, self.geom, self.gdata, np.asarray(q, float))
-        out = []
-        for i, pts in self.local:
+        out = np.empty((self.count, 3))
+        start = 0
+        for i, pts in self.local:  # each solid's samples placed straight into their rows
             M = self.gdata.oMg[i]
-            out.append(pts @ M.rotation.T + M.translation)
-        return np.vstack(out)
+            rows = out[start:start + len(pts)]
+            np.matmul(pts, M.rotation.T, out=rows)
+            rows += M.translation
+            start += len(pts)
+        return out
 
     def part(self, names: tuple[str, ...]) -> np.ndarray:
         """Which of ``points()``'s rows belong to the named solids (a boolean mask, cached)."""

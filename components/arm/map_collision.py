@@ -77,10 +77,9 @@ class _Layer:
         """Per point: its flat index (where inside), whether it is inside, its state (UNKNOWN outside)."""
         spec = self.replica.spec
         ijk, inside = spec.ijk(pts)
-        flat = np.full(len(pts), -1, np.int64)
-        flat[inside] = spec.flat(ijk[inside])
-        state = np.full(len(pts), UNKNOWN, np.uint8)
-        state[inside] = self.replica.grid.state(flat[inside])
+        # every point's index at once, the outside ones then overwritten (cheaper than a masked gather)
+        flat = np.where(inside, spec.flat(ijk), -1)
+        state = np.where(inside, self.replica.grid.state(np.where(inside, flat, 0)), UNKNOWN).astype(np.uint8)
         return flat, inside, state
 
 

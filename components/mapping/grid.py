@@ -41,10 +41,11 @@ class GridSpec:
         ijk = np.floor((np.asarray(points, float) - self.origin) / self.resolution).astype(np.int64)
         # column by column: numpy's all() along a last axis of 3 costs more than the six compares
         # (the arm's map checks run this on thousands of body points per configuration)
-        inside = np.ones(ijk.shape[:-1], bool)
-        for axis, n in enumerate(self.shape):
-            column = ijk[..., axis]
-            inside &= (column >= 0) & (column < n)
+        # (a negative index seen unsigned is huge: one compare per axis tests both ends)
+        unsigned = ijk.view(np.uint64)
+        inside = unsigned[..., 0] < self.shape[0]
+        for axis in (1, 2):
+            inside &= unsigned[..., axis] < self.shape[axis]
         return ijk, inside
 
     def flat(self, ijk: np.ndarray) -> np.ndarray:
