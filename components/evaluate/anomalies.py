@@ -58,16 +58,20 @@ def truth_faces(run_dir: Path) -> list[tuple]:
             for rep in truth.surfaces if rep.anomaly_mask is not None and rep.anomaly_mask.labels]
 
 
+def pixel_points(face, rows: np.ndarray, cols: np.ndarray, mm_per_px: float) -> np.ndarray:
+    """(n, 3) world centres of a truth mask's pixels (``rows``, ``cols``; row 0 at the face's top)."""
+    px = mm_per_px / 1000
+    return face.point((np.asarray(cols) + 0.5) * px, face.height_m - (np.asarray(rows) + 0.5) * px).reshape(-1, 3)
+
+
 def truth_in_grids(faces: list[tuple], grids, assign_m: float = 0.05) -> list[dict[str, np.ndarray]]:
     """Per detector grid: truth anomaly id -> bool cell mask (a cell is the anomaly's where at least
     half the truth pixels falling in it are)."""
     surfaces = [_surface(g) for g in grids]
     out: list[dict[str, np.ndarray]] = [{} for _ in surfaces]
     for face, labels, ids, mm_per_px in faces:
-        px = mm_per_px / 1000
-        s_all, t_all = np.meshgrid((np.arange(labels.shape[1]) + 0.5) * px,
-                                   face.height_m - (np.arange(labels.shape[0]) + 0.5) * px)
-        every = face.point(s_all, t_all).reshape(-1, 3)
+        rows, cols = np.indices(labels.shape).reshape(2, -1)
+        every = pixel_points(face, rows, cols, mm_per_px)
         flat = labels.ravel()
         for k, surf in enumerate(surfaces):
             if abs(surf.normal @ face.normal) < np.cos(np.radians(15)):
@@ -106,10 +110,9 @@ def observable_shares(run_dir: Path, faces: list[tuple], ids, sensor: str = "d41
             continue
         on_face = data["object_index"] == names.index(face.id)
         tree, seen = cKDTree(data["points"][on_face]), data[f"observable_{sensor}"][on_face]
-        px = mm_per_px / 1000
         for anomaly_id, label in mine:
             r, c = np.nonzero(labels[::every, ::every] == label)
-            pts = face.point((c * every + 0.5) * px, face.height_m - (r * every + 0.5) * px).reshape(-1, 3)
+            pts = pixel_points(face, r * every, c * every, mm_per_px)
             dist, near = tree.query(pts, distance_upper_bound=reach_m)
             ok = np.isfinite(dist)
             if ok.any():

@@ -135,7 +135,7 @@ def screw_rows(report: InspectionReport, truth: InspectionReport, t: Targets, ex
 
 
 def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets,
-                 ious: dict[str, float | tuple[float, float]] | None = None, seen: set[str] | None = None) -> list[Row]:
+                 ious: dict[str, tuple[float, float, float]] | None = None, seen: set[str] | None = None) -> list[Row]:
     if not report.anomalies and seen is not None and not seen:
         return []
     true = [a for a in truth.anomalies if seen is None or a.id in seen]
@@ -155,13 +155,11 @@ def anomaly_rows(report: InspectionReport, truth: InspectionReport, t: Targets,
         out.append(Row("anomalies", f"{a.id}: position", "0", f"{1e3 * dist:.1f} mm", f"{1e3 * dist:.1f} mm",
                        f"≤ {t.position_mm} mm", 1e3 * dist <= t.position_mm))
         if ious is not None and a.id in ious:
-            iou, aligned, perfect = (tuple(ious[a.id]) + (None, None))[:3] if isinstance(ious[a.id], tuple) \
-                else (ious[a.id], None, None)
-            shown = f"{iou:.3f}" + (f" ({aligned:.3f} with the surface's offset removed)" if aligned is not None else "")
+            iou, aligned, perfect = ious[a.id]
+            shown = f"{iou:.3f} ({aligned:.3f} with the surface's offset removed)"
             # what the target asks: the truth itself, 1 mm off, keeps this much
-            asks = f" (the truth 1 mm off: {perfect:.2f})" if perfect is not None else ""
             out.append(Row("anomalies", f"{a.id}: mask IoU", "1", shown, f"{iou - 1:+.3f}",
-                           f"≥ {t.anomaly_iou}{asks}", iou >= t.anomaly_iou))
+                           f"≥ {t.anomaly_iou} (the truth 1 mm off: {perfect:.2f})", iou >= t.anomaly_iou))
     false = [m.id for m in report.anomalies if m.id not in used]
     out.append(Row("anomalies", "false", "0", str(len(false)), ", ".join(false) or "0", "0", not false))
     return out

@@ -39,9 +39,8 @@ class GridSpec:
     def ijk(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Voxel coordinates of world points, and which of them are inside the grid."""
         ijk = np.floor((np.asarray(points, float) - self.origin) / self.resolution).astype(np.int64)
-        # column by column: numpy's all() along a last axis of 3 costs more than the six compares
-        # (the arm's map checks run this on thousands of body points per configuration)
-        # (a negative index seen unsigned is huge: one compare per axis tests both ends)
+        # one compare per axis, a negative index seen unsigned being huge: cheaper than np.all(axis=-1)
+        # over six (the arm's map checks run this on thousands of body points per configuration)
         unsigned = ijk.view(np.uint64)
         inside = unsigned[..., 0] < self.shape[0]
         for axis in (1, 2):
