@@ -379,6 +379,29 @@ def test_a_line_one_frame_joined_to_a_crack_and_the_blend_dropped_is_not_in_the_
         assert a.area_mm2 == pytest.approx(crack.sum(), rel=0.01)
 
 
+@pytest.mark.parametrize("gap_rows", [1, 4])
+def test_cells_a_lone_frames_pixels_skipped_are_no_holes_in_a_crack_but_a_real_gap_stays(gap_rows):
+    """Seed 7's crack_01 was seen by one frame only, at 0.48 m, where a pixel is wider than a 1 mm
+    cell: its lifted pixels skipped rows of cells across the crack, and those were holes in the
+    crack's mask (IoU 0.65; 0.73 without them). Here one frame flags a 3 x 150 mm crack with every
+    fifth row missing (``gap_rows`` = 1): the crack's cells are the whole crack. The twin: a gap
+    four rows long is a gap the crack has (two pieces of one crack, the gap not in its cells)."""
+    rows, cols = np.mgrid[0:200, 0:60]
+    crack = (np.abs(cols - 30) <= 1) & (rows >= 25) & (rows < 175)
+    skipped = np.zeros_like(crack)
+    if gap_rows == 1:
+        skipped[27:175:5] = True
+    else:
+        skipped[98:102] = True
+    result, _ = _votes_of([(0, (100.0, 30.0), crack & ~skipped, 1.0)], h=200, w=60)
+    cells = result.mask(0) > 0
+    assert result.anomalies and all(a.kind == "crack" for a in result.anomalies)
+    if gap_rows == 1:
+        assert np.array_equal(cells, crack)
+    else:
+        assert np.array_equal(cells, crack & ~skipped)
+
+
 @pytest.mark.parametrize("placed", [0.0, 1.0])
 def test_a_lone_frames_flag_on_pixels_it_placed_on_the_wall_by_assumption_is_no_defect(placed):
     """One frame flags a 30 x 30 mm patch; where its pixels had no measured depth (the stereo's

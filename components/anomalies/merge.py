@@ -368,7 +368,10 @@ class SurfaceVotes:
             total += weight
         local_near = near[r0:r1, c0:c1]
         judged = total > 0
-        answer = judged & (yes >= self.vote * total) & local_near
+        answer = judged & (yes >= self.vote * total)
+        # as in the plain vote: a cell the frames' lifted pixels skipped is not a hole (a frame at
+        # 0.5 m, its pixel wider than a cell, left seed 7's crack_01 with rows of them: IoU 0.65 -> 0.73)
+        answer = (cv2.morphologyEx(answer.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0) & local_near
         region = np.zeros(near.shape, bool)
         region[r0:r1, c0:c1] = answer
         counted = judged & local_near
