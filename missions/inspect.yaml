@@ -98,5 +98,5 @@ nodes:
   - name: highlight
     component: components.highlight.node:Highlighter
     config: {speed_scale: 1.0}
-    inputs: {stage: sequencer/stage, defects: registrar/defects, patches: segmenter/patches, result: arm/result,
-             captures: sim/captures}
+    inputs: {stage: sequencer/stage, defects: registrar/defects, anomalies: registrar/anomalies,
+             patches: segmenter/patches, result: arm/result, captures: sim/captures}

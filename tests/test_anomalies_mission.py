@@ -1,6 +1,7 @@
 """Surface anomalies under the runtime, whole: missions/anomalies_small.yaml (a close sweep of leg B
 by the imperfect robot, the anomaly detector on every D415 frame, merged on the wall when the
-'anomalies' stage starts) run once; its recording read back and compared with the truth masks."""
+'anomalies' stage starts, then registered and highlighted by the laser) run once; its recording
+read back and compared with the truth masks and the true laser hits."""
 from __future__ import annotations
 
 import json
@@ -38,14 +39,31 @@ def test_leg_bs_stain_and_crack_are_found_measured_and_nothing_else(anomalies_ru
 
 def test_every_close_frame_is_seen_and_the_stage_reports(anomalies_run):
     frames = messages(anomalies_run, "anomalies/frame")
-    captures = messages(anomalies_run, "sim/captures")
-    assert len(frames) == len(captures) >= 12
+    captures = [c for c in messages(anomalies_run, "sim/captures") if c["capture_id"].startswith("wall_b_")]
+    assert len(frames) == len(captures) >= 12  # the sweep's: not the overview, nor the highlight's
     assert all(f["finder_readings"] >= 1 for f in frames)  # the finders met the wall in every frame's view
     result = messages(anomalies_run, "anomalies/anomalies")
     assert len(result) == 1 and result[0]["frames"] == len(frames)
     summary = {s["stage"]: s for s in messages(anomalies_run, "sequencer/summary")}
     assert summary["close_scan"]["state"] == summary["anomalies"]["state"] == "done"
     assert result[0]["volumetric"] == []  # leg B has no loose screw in this scene
+
+
+def test_the_laser_is_servoed_onto_each_anomaly_as_a_frame_with_the_module_off_saw_it(anomalies_run):
+    """The registrar places both anomalies; the highlight takes a frame with the laser module off
+    at each, lays the anomaly's registered cells on that frame's own segmentation of it, and holds
+    the cross against the place so found (``highlight.mark``): the true hit lands within the
+    issue's 5 mm of the true anomaly, and nearer it than the registered place is."""
+    from components.evaluate.registration import evaluate as registration
+
+    plan = messages(anomalies_run, "highlight/plan")[-1]
+    assert [v["status"] for v in plan["views"]] == ["reached", "reached"], plan
+    assert all("off the anomaly as seen" in v["detail"] for v in plan["views"]), plan
+    r = registration(anomalies_run)
+    placed = {p["defect"]: p["error_mm"] for p in r["positions"]}
+    hits = {h["defect"]: h["error_mm"] for h in r["laser"] if h["judged"]}
+    assert set(hits) == set(placed) and len(hits) == 2, r
+    assert all(hits[d] <= 5.0 and hits[d] < placed[d] for d in hits), (hits, placed)
 
 
 def test_replay_verify_reproduces_the_anomaly_detector(anomalies_run, tmp_path):

@@ -121,10 +121,11 @@ def test_a_head_by_the_images_border_is_centred_on_itself_not_on_the_dark_rows_b
     assert np.linalg.norm(found - alone) < 1e-9
 
 
-def test_a_defect_without_a_head_is_servoed_through_the_calibrated_camera_pose():
-    """A crack has no mark of its own in the image: the cross the D415 sees is carried onto the
-    wall through the D415 pose the registrar's self-calibration gives, and the module moved by
-    what separates it from the registered place; without a calibration the aim stays the belief's."""
+def test_an_anomaly_is_servoed_onto_where_its_own_frame_placed_it_else_through_the_calibrated_pose():
+    """A crack the frame with the module off could not place: the cross the D415 sees is carried
+    onto the wall through the D415 pose the registrar's self-calibration gives, and the module
+    moved by what separates it from the registered place; without a calibration the aim stays the
+    belief's. One it placed: the cross is held against that place, through the believed pose."""
     from types import SimpleNamespace
 
     import pinocchio as pin
@@ -151,6 +152,8 @@ def test_a_defect_without_a_head_is_servoed_through_the_calibrated_camera_pose()
         h.joints_near = lambda frame, R, t, q0: asked.append(t) or np.zeros(7)
         return h
 
+    from dataclasses import replace
+
     from components.planning.stage import ViewChoice
 
     view = ViewChoice(None, None, ["d415"], "laser_cross", "crack", {"kind": "crack", "target": target,
@@ -166,3 +169,57 @@ def test_a_defect_without_a_head_is_servoed_through_the_calibrated_camera_pose()
     assert len(servoed.plan) == 1 and servoed.plan[0].extra["servo"] == 1
     assert np.allclose(asked[0], [2.8 - 0.002, 1.25, 1.0 + 0.001], atol=1e-9)  # moved by the miss
     assert "cross 2.2 mm off its registered place" in record.detail
+    # where the frame taken with the module off placed the anomaly itself (``mark``), the cross is
+    # held against that, both through the believed pose of the posture: the calibration drops out
+    asked.clear()
+    seen_there = replace(view, extra={**view.extra, "mark": target + np.array([0.0015, 0.0, 0.0])})
+    marked = planner(SimpleNamespace(frame="d415_optical", correction=lambda q: shift))
+    marked._servo(seen_there, cap, record)
+    assert np.allclose(asked[0], [2.8 + 0.0015, 1.25, 1.0], atol=1e-9)
+    assert "cross 1.5 mm off the anomaly as seen" in record.detail
+
+
+def _surface(w: int = 300, h: int = 200):
+    from components.anomalies.grid import Surface
+
+    return Surface("wall", np.zeros(3), np.array([1.0, 0, 0]), np.array([0, 0, 1.0]), np.array([0, -1.0, 0]),
+                   0.001, w, h)
+
+
+def test_an_anomalys_registered_cells_laid_on_a_frames_own_find_it_to_a_fraction_of_a_millimetre():
+    """The registrar's cells of a bent crack, and a frame that saw it 2.4 mm along the wall and
+    1.6 mm lower in its believed pose (with its own ragged edge: a few cells more and fewer): the
+    mark is the registered place moved by that, within 0.3 mm."""
+    from components.highlight.mark import mark
+
+    surface = _surface()
+    rows, cols = np.mgrid[0:200, 0:300]
+    path = 100 + 25 * np.sin((cols - 50) / 40.0)
+    crack = (np.abs(rows - path) <= 1.5) & (cols >= 50) & (cols < 250)
+    # the frame's crack: the registered one moved by 2.4 mm along s and 1.6 mm down, rastered
+    # again on the 1 mm grid, 1 % of its cells lost
+    path_seen = 101.6 + 25 * np.sin((cols - 2.4 - 50) / 40.0)
+    seen = (np.abs(rows - path_seen) <= 1.5) & (cols >= 52) & (cols < 252)
+    seen &= np.random.default_rng(3).random(seen.shape) >= 0.01
+    place = np.array([0.15, 0.0, 0.1])
+    m = mark(crack, np.ones_like(crack), seen, surface, place)
+    assert m is not None and m.iou > 0.5
+    assert np.allclose(m.shift_mm, (2.4, -1.6), atol=0.3)  # along s, along t (rows run down)
+    assert np.allclose(m.point, place + np.array([0.0024, 0.0, -0.0016]), atol=3e-4)
+
+
+def test_a_frame_inside_a_large_stain_or_without_the_anomaly_gives_no_mark():
+    """A frame that saw only the inside of a stain (every shift agrees alike: no outline pins it),
+    or saw the wall there without the anomaly, cannot place it: no mark (the aim falls back to
+    the calibrated pose)."""
+    from components.highlight.mark import mark
+
+    surface = _surface()
+    rows, cols = np.mgrid[0:200, 0:300]
+    stain = (rows - 100) ** 2 + (cols - 150) ** 2 <= 90 ** 2
+    inside = (np.abs(rows - 100) <= 40) & (np.abs(cols - 150) <= 40)
+    place = np.array([0.15, 0.0, 0.1])
+    assert mark(stain, inside, stain & inside, surface, place) is None
+    assert mark(stain, np.ones_like(stain), np.zeros_like(stain), surface, place) is None
+    whole = mark(stain, np.ones_like(stain), np.roll(stain, 3, axis=1), surface, place)  # its outline seen: placed
+    assert whole is not None and np.allclose(whole.shift_mm, (3.0, 0.0), atol=0.3)

@@ -50,6 +50,12 @@ class Surface:
         height = int(np.ceil((v1 - v0 + 2 * margin_m) / px))
         return cls(name, origin, u, v, n, px, max(width, 1), max(height, 1), int(round(margin_m / px)))
 
+    @classmethod
+    def of_grid(cls, grid: SurfaceGrid) -> "Surface":
+        """A published grid's surface (its margin unknown: 0)."""
+        return cls(grid.surface, np.array(grid.origin_m), np.array(grid.axis_s), np.array(grid.axis_t),
+                   np.array(grid.normal), grid.mm_per_px / 1000, grid.width_px, grid.height_px)
+
     def grid(self) -> SurfaceGrid:
         f = lambda a: tuple(float(x) for x in a)  # noqa: E731
         return SurfaceGrid(surface=self.name, origin_m=f(self.origin), axis_s=f(self.e_s), axis_t=f(self.e_t),

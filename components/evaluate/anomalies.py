@@ -41,11 +41,6 @@ def detections(run_dir: Path, topic: str = "anomalies/anomalies") -> AnomalyDete
         return rec.last(topic, AnomalyDetections)
 
 
-def _surface(grid) -> Surface:
-    return Surface(grid.surface, np.array(grid.origin_m), np.array(grid.axis_s), np.array(grid.axis_t),
-                   np.array(grid.normal), grid.mm_per_px / 1000, grid.width_px, grid.height_px)
-
-
 def truth_faces(run_dir: Path) -> list[tuple]:
     """(face, label image, labels, mm_per_px) of every surface with anomalies, from a run's scene."""
     from components.evaluate.run_scene import run_scene
@@ -67,7 +62,7 @@ def pixel_points(face, rows: np.ndarray, cols: np.ndarray, mm_per_px: float) -> 
 def truth_in_grids(faces: list[tuple], grids, assign_m: float = 0.05) -> list[dict[str, np.ndarray]]:
     """Per detector grid: truth anomaly id -> bool cell mask (a cell is the anomaly's where at least
     half the truth pixels falling in it are)."""
-    surfaces = [_surface(g) for g in grids]
+    surfaces = [Surface.of_grid(g) for g in grids]
     out: list[dict[str, np.ndarray]] = [{} for _ in surfaces]
     for face, labels, ids, mm_per_px in faces:
         rows, cols = np.indices(labels.shape).reshape(2, -1)

@@ -9,7 +9,10 @@ when its line of sight passes through no known surface (the segmenter's ``patche
 surfaces of a mission without segmentation). At each
 reached view the D415 looks at the cross (the module on for that capture): where it sees it,
 against the defect, corrects the aim (``_servo``: visual servoing, the arm's calibration errors
-put the beam 2-4 mm off on seed 3) until it is within ``servo_tolerance_mm``. The last capture
+put the beam 2-4 mm off on seed 3) until it is within ``servo_tolerance_mm``. What it is held
+against is seen first, the module off: a screw's head (``cross.nearest_head``), an anomaly's
+registered cells laid on the frame's own segmentation of it (``mark``: the registrar's masks,
+``anomalies``). The last capture
 marks the moment the cross is on the defect: the evaluator compares the true laser hit then
 (``sim/_truth/captures``, never an input here) with the defect's true position. Publishes its
 plan (``plan``: one view per defect, with the defect id, the capture taken there and how far off
@@ -23,11 +26,15 @@ import numpy as np
 from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
+from components.anomalies.edges import EdgeConfig
+from components.anomalies.grid import Surface
 from components.highlight.cross import find_cross, nearest_head, on_wall, project
+from components.highlight.mark import frame_cells, mark
 from components.planning.stage import UP, StageConfig, StagePlanner, ViewChoice, look_at
 from components.planning.tour import order
 from components.robot.origins import Corrected
 from schemas.capture import Capture
+from schemas.inspection import AnomalyDetections
 from schemas.planning import Patch, SurfacePatches, View, ViewPlan
 from schemas.registration import Defect, DefectKind, DefectMap
 from schemas.robot import MoveResult
@@ -52,9 +59,14 @@ class Highlighter(StagePlanner):
         servo_tolerance_mm: float = Field(0.7, gt=0, description="the cross seen nearer the head than this is on it")
         search_mm: float = Field(8.0, gt=0, description="the head is looked for this far around its registered place")
         head_diameter_mm: float = Field(8.5, gt=0, description="the site's screw heads (the screw CNN's crops assume it)")
+        edges: EdgeConfig = Field(default_factory=EdgeConfig, description="an anomaly's segmentation in the "
+                                  "frame the cross is held against (the anomaly detector's)")
+        mark_reach_mm: float = Field(8.0, gt=0, description="an anomaly's registered cells are looked for this far "
+                                     "around their registered place")
 
-    inputs = {**StagePlanner.inputs, "captures": Capture, "defects": DefectMap, "patches": SurfacePatches}
-    optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats"}
+    inputs = {**StagePlanner.inputs, "captures": Capture, "defects": DefectMap, "patches": SurfacePatches,
+              "anomalies": AnomalyDetections}
+    optional_inputs = StagePlanner.optional_inputs | {"patches", "map_info", "map_updates", "map_stats", "anomalies"}
     bundle_sensors = {"captures": frozenset({"lrf", "d415"})}  # the D415's colour shows the cross
     outputs = {**StagePlanner.outputs, "plan": ViewPlan}
 
@@ -65,6 +77,17 @@ class Highlighter(StagePlanner):
         self.record: list[View] = []
         self.lengths = (0.0, 0.0)
         self.surfaces: list[Patch] = []
+        self.registered: dict[str, tuple[Surface, np.ndarray]] = {}  # anomaly id -> (its surface, its cells)
+
+    def on_anomalies(self, msg: AnomalyDetections) -> None:
+        """The registrar's anomaly masks (moved as their registered places are): what a frame's own
+        segmentation is matched against."""
+        self.registered = {}
+        for k, grid in enumerate(msg.grids):
+            labels = msg.mask(k)
+            for a in msg.accepted:
+                if a.surface == grid.surface:
+                    self.registered[a.id] = (Surface.of_grid(grid), labels == a.label)
 
     def on_patches(self, msg: SurfacePatches) -> None:
         self.surfaces = list(msg.patches)
@@ -97,10 +120,10 @@ class Highlighter(StagePlanner):
             u = np.cross(UP, n) if abs(n @ UP) < 0.9 else np.array([1.0, 0.0, 0.0])
             u /= np.linalg.norm(u)
             eye = p + c.standoff_m * n
-            servo = d.kind == "screw" and c.servo_steps > 0 and "d415" in c.sensors
+            servo = (d.kind == "screw" or d.id in self.registered) and c.servo_steps > 0 and "d415" in c.sensors
             view = ViewChoice(eye, look_at(eye, p), ["d415"] if servo else list(c.sensors), c.frame, f"{d.id} {d.kind}",
                               {"defect": d.id, "kind": d.kind, "index": len(self.record), "option": 0, "target": p,
-                               "normal": n, "u": u, "phase": "head" if servo else "cross"},
+                               "normal": n, "u": u, "phase": "mark" if servo else "cross"},
                               free_roll=True, laser_cross=not servo and "d415" in c.sensors, steering=True)
             self.plan.append(view)
             self.record.append(View(id=f"highlight_{len(self.record):03d}", frame=c.frame, position_m=tuple(eye.tolist()),
@@ -119,10 +142,10 @@ class Highlighter(StagePlanner):
 
     def view_captured(self, view: ViewChoice, cap: Capture) -> None:
         r = self.record[view.extra["index"]]
-        if view.extra["phase"] == "head":  # the module off: where the D415 sees the head; then the module on
-            head = self._head_on_wall(view, cap)
+        if view.extra["phase"] == "mark":  # the module off: where the D415 sees the defect; then the module on
+            seen = self._head_on_wall(view, cap) if view.extra["kind"] == "screw" else self._anomaly_on_wall(view, cap)
             self.plan.insert(0, ViewChoice(None, None, list(self.config.sensors), None, view.label,
-                                           {**view.extra, "phase": "cross", "head": head}, laser_cross=True,
+                                           {**view.extra, "phase": "cross", "mark": seen}, laser_cross=True,
                                            steering=True))
             return
         r.status, r.capture_id = "reached", cap.capture_id
@@ -143,6 +166,18 @@ class Highlighter(StagePlanner):
         head = nearest_head(f.color_array(), expected, self.config.search_mm * mm, (0.35 * head_r, 1.8 * head_r))
         return on_wall(head, K, D, f.pose, target, view.extra["normal"]) if head is not None else None
 
+    def _anomaly_on_wall(self, view: ViewChoice, cap: Capture) -> np.ndarray | None:
+        """Where the D415 sees the anomaly: its registered place moved by the shift that lays its
+        registered cells on this frame's own segmentation (``mark``), in the frame's believed pose."""
+        f = cap.get("d415")
+        if f is None or f.color is None or f.depth is None or f.calibration is None:
+            return None
+        surface, cells = self.registered[view.extra["defect"]]
+        judged, flagged = frame_cells(f.color_array(), f.depth_array(), f.K(), f.distortion(), f.pose, surface,
+                                      self.config.edges)
+        found = mark(cells, judged, flagged, surface, view.extra["target"], self.config.mark_reach_mm)
+        return None if found is None else found.point
+
     def _servo(self, view: ViewChoice, cap: Capture, r: View) -> None:
         """Visual servoing onto a screw: the head as the D415 saw it with the module off
         (``_head_on_wall``) and the cross as it sees it now (``find_cross``), both carried onto
@@ -152,11 +187,14 @@ class Highlighter(StagePlanner):
         screws_small). Beyond ``servo_tolerance_mm`` the module is moved by the difference along
         the wall (its pose translated: the spot moves by as much on the plane, whatever the beam's
         angle), the joints solved from the present ones (the same posture, the same calibration
-        errors), and the cross looked at again, up to ``servo_steps`` times. Other defects have
-        no mark of their own to servo onto: the cross is carried onto the wall through the D415
-        pose the registrar's self-calibration gives (the frame the defect's registered place is
-        in) and servoed onto that place; without a calibration the beam stays where the arm's
-        belief aimed it."""
+        errors), and the cross looked at again, up to ``servo_steps`` times. An anomaly likewise,
+        where the frame with the module off placed it (``_anomaly_on_wall``: its registered place
+        moved onto that frame's own segmentation of it; aiming through the calibrated pose left
+        the beam 0.7-2.5 mm off the registered place on seed 7). Where nothing placed the defect
+        (no head seen, an anomaly the frame could not place, other kinds): the cross is carried
+        onto the wall through the D415 pose the registrar's self-calibration gives (the frame the
+        defect's registered place is in) and servoed onto that place; without a calibration the
+        beam stays where the arm's belief aimed it."""
         c, step = self.config, view.extra.get("servo", 0)
         f = cap.get("d415")
         if f is None or f.color is None or f.calibration is None:
@@ -168,10 +206,11 @@ class Highlighter(StagePlanner):
         if spot is None:
             r.detail = f"{view.label}: the cross not seen{after}"
             return
-        mark, what = view.extra.get("head"), "the head"
+        screw = view.extra["kind"] == "screw"
+        mark, what = view.extra.get("mark"), "the head" if screw else "the anomaly as seen"
         calibrated = self.corrected is not None and self.corrected.frame == "d415_optical" and bool(cap.joints)
         if mark is None and not calibrated:
-            what = "the head not seen; " if view.extra["kind"] == "screw" else ""
+            what = ("the head not seen; " if screw else "the anomaly not placed; ") if "mark" in view.extra else ""
             r.detail = f"{view.label}: {what}cross seen {1e3 * np.linalg.norm(spot - target):.1f} mm from it"
             return
         if mark is None:  # no head to see: the cross through the calibrated pose, against the registered place
