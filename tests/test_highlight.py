@@ -188,8 +188,8 @@ def _surface(w: int = 300, h: int = 200):
 
 def test_an_anomalys_registered_cells_laid_on_a_frames_own_find_it_to_a_fraction_of_a_millimetre():
     """The registrar's cells of a bent crack, and a frame that saw it 2.4 mm along the wall and
-    1.6 mm lower in its believed pose (with its own ragged edge: a few cells more and fewer): the
-    mark is the registered place moved by that, within 0.3 mm."""
+    1.6 mm lower in its believed pose (1 % of its cells lost): the mark is the registered cells'
+    centroid moved by that, within 0.3 mm."""
     from components.highlight.mark import mark
 
     surface = _surface()
@@ -201,11 +201,12 @@ def test_an_anomalys_registered_cells_laid_on_a_frames_own_find_it_to_a_fraction
     path_seen = 101.6 + 25 * np.sin((cols - 2.4 - 50) / 40.0)
     seen = (np.abs(rows - path_seen) <= 1.5) & (cols >= 52) & (cols < 252)
     seen &= np.random.default_rng(3).random(seen.shape) >= 0.01
-    place = np.array([0.15, 0.0, 0.1])
-    m = mark(crack, np.ones_like(crack), seen, surface, place)
+    m = mark(crack, np.ones_like(crack), seen, surface)
     assert m is not None and m.iou > 0.5
     assert np.allclose(m.shift_mm, (2.4, -1.6), atol=0.3)  # along s, along t (rows run down)
-    assert np.allclose(m.point, place + np.array([0.0024, 0.0, -0.0016]), atol=3e-4)
+    r, c = np.nonzero(crack)
+    centroid = surface.world(np.array([r.mean()]), np.array([c.mean()]))[0]
+    assert np.allclose(m.point, centroid + np.array([0.0024, 0.0, -0.0016]), atol=3e-4)
 
 
 def test_a_frame_inside_a_large_stain_or_without_the_anomaly_gives_no_mark():
@@ -218,8 +219,7 @@ def test_a_frame_inside_a_large_stain_or_without_the_anomaly_gives_no_mark():
     rows, cols = np.mgrid[0:200, 0:300]
     stain = (rows - 100) ** 2 + (cols - 150) ** 2 <= 90 ** 2
     inside = (np.abs(rows - 100) <= 40) & (np.abs(cols - 150) <= 40)
-    place = np.array([0.15, 0.0, 0.1])
-    assert mark(stain, inside, stain & inside, surface, place) is None
-    assert mark(stain, np.ones_like(stain), np.zeros_like(stain), surface, place) is None
-    whole = mark(stain, np.ones_like(stain), np.roll(stain, 3, axis=1), surface, place)  # its outline seen: placed
+    assert mark(stain, inside, stain & inside, surface) is None
+    assert mark(stain, np.ones_like(stain), np.zeros_like(stain), surface) is None
+    whole = mark(stain, np.ones_like(stain), np.roll(stain, 3, axis=1), surface)  # its outline seen: placed
     assert whole is not None and np.allclose(whole.shift_mm, (3.0, 0.0), atol=0.3)

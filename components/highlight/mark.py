@@ -7,8 +7,10 @@ its depth range, an inside corner's other wall set aside), lifted onto the anoma
 through the frame's believed pose (``frame_cells``). The registered cells (the registrar's moved
 mask) are tried at every whole-cell shift within ``reach_mm`` (``mark``): the shift under which the
 fewest cells disagree with the frame's (over what the frame judged), refined to a fraction of a
-cell by a parabola through its neighbours, carries the registered place into the frame's believed
-pose. The
+cell by a parabola through its neighbours, carries the registered cells' centroid into the frame's
+believed pose. The centroid, not the defect map's place: that one has the frames' ICP move on top
+of the calibration's (seed 7's crack_01: 3.2 mm along the track), and the cells are where the
+calibration alone put them (the same frame as the frame's cells, but for its pose's error). The
 cross is then seen through the same pose (the module switched on, the arm not moved): the pose's
 error moves both alike and drops out of their difference. Where the frame cannot place the anomaly
 there is no mark: too little agreement (IoU under ``min_iou``), or a shift the agreement does not
@@ -31,7 +33,7 @@ from components.sensing.depth import fused_depth
 
 @dataclass
 class Mark:
-    point: np.ndarray  # the registered place moved into the frame's believed pose (world, m)
+    point: np.ndarray  # the registered cells' centroid moved into the frame's believed pose (world, m)
     shift_mm: tuple[float, float]  # the move along s and along t
     iou: float  # the registered cells' agreement with the frame's there
 
@@ -67,10 +69,10 @@ def _refined(disagree: dict[tuple[int, int], int], best: tuple[int, int], axis: 
     return float(np.clip(0.5 * (lo - hi) / curve, -0.5, 0.5)) if curve > 0 else 0.0
 
 
-def mark(registered: np.ndarray, judged: np.ndarray, flagged: np.ndarray, surface: Surface, place: np.ndarray,
+def mark(registered: np.ndarray, judged: np.ndarray, flagged: np.ndarray, surface: Surface,
          reach_mm: float = 8.0, min_iou: float = 0.3, flat_cells: int = 2, min_cells: int = 20) -> Mark | None:
-    """The registered anomaly (its cells ``registered`` and its place ``place`` on the wall, world)
-    as the frame whose cells these are saw it, or None (see the module's docstring)."""
+    """The registered anomaly (its cells ``registered`` on ``surface``) as the frame whose cells
+    these are saw it, or None (see the module's docstring)."""
     if not registered.any():
         return None
     reach = max(1, int(round(reach_mm / (surface.px_m * 1000))))
@@ -97,7 +99,5 @@ def mark(registered: np.ndarray, judged: np.ndarray, flagged: np.ndarray, surfac
         if any(a is not None and a - disagree[best] < min_cells for a in aside):
             return None
     dr, dc = best[0] + _refined(disagree, best, 0), best[1] + _refined(disagree, best, 1)
-    px = surface.px_m
-    along_s, along_t = dc * px, -dr * px  # rows run down the surface
-    point = np.asarray(place, float) + along_s * surface.e_s + along_t * surface.e_t
-    return Mark(point, (1e3 * along_s, 1e3 * along_t), iou)
+    point = surface.world(np.array([rows.mean() + dr]), np.array([cols.mean() + dc]))[0]
+    return Mark(point, (1e3 * dc * surface.px_m, -1e3 * dr * surface.px_m), iou)  # rows run down the surface

@@ -167,15 +167,15 @@ class Highlighter(StagePlanner):
         return on_wall(head, K, D, f.pose, target, view.extra["normal"]) if head is not None else None
 
     def _anomaly_on_wall(self, view: ViewChoice, cap: Capture) -> np.ndarray | None:
-        """Where the D415 sees the anomaly: its registered place moved by the shift that lays its
-        registered cells on this frame's own segmentation (``mark``), in the frame's believed pose."""
+        """Where the D415 sees the anomaly: its registered cells' centroid moved by the shift that
+        lays them on this frame's own segmentation (``mark``), in the frame's believed pose."""
         f = cap.get("d415")
         if f is None or f.color is None or f.depth is None or f.calibration is None:
             return None
         surface, cells = self.registered[view.extra["defect"]]
         judged, flagged = frame_cells(f.color_array(), f.depth_array(), f.K(), f.distortion(), f.pose, surface,
                                       self.config.edges)
-        found = mark(cells, judged, flagged, surface, view.extra["target"], self.config.mark_reach_mm)
+        found = mark(cells, judged, flagged, surface, self.config.mark_reach_mm)
         return None if found is None else found.point
 
     def _servo(self, view: ViewChoice, cap: Capture, r: View) -> None:
