@@ -66,12 +66,13 @@ def test_the_laser_is_servoed_onto_each_anomaly_as_a_frame_with_the_module_off_s
     assert all(hits[d] <= 5.0 and hits[d] < placed[d] for d in hits), (hits, placed)
 
 
-def test_replay_verify_reproduces_the_anomaly_detector(anomalies_run, tmp_path):
+def test_replay_verify_reproduces_the_anomaly_detector_and_the_highlight(anomalies_run, tmp_path):
     copy = tmp_path / "run"
     shutil.copytree(anomalies_run, copy)
-    proc = qam("replay", str(copy), "--verify", "anomalies", timeout=600)
+    proc = qam("replay", str(copy), "--verify", "anomalies,highlight", timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "\u2713 anomalies: " in proc.stdout + proc.stderr
+    assert "\u2713 highlight: " in proc.stdout + proc.stderr  # its marks, segmented again, the same
 
 
 def test_a_rerun_of_the_unchanged_detector_writes_a_run_folder_with_the_same_outputs(anomalies_run, tmp_path):
