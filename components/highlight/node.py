@@ -61,8 +61,8 @@ class Highlighter(StagePlanner):
         head_diameter_mm: float = Field(8.5, gt=0, description="the site's screw heads (the screw CNN's crops assume it)")
         edges: EdgeConfig = Field(default_factory=EdgeConfig, description="an anomaly's segmentation in the "
                                   "frame the cross is held against (the anomaly detector's)")
-        mark_reach_mm: float = Field(8.0, gt=0, description="an anomaly's registered cells are looked for this far "
-                                     "around their registered place")
+        mark_reach_mm: float = Field(8.0, gt=0, description="an anomaly's registered cells are moved at most this "
+                                     "far to meet the frame's")
 
     inputs = {**StagePlanner.inputs, "captures": Capture, "defects": DefectMap, "patches": SurfacePatches,
               "anomalies": AnomalyDetections}
@@ -80,7 +80,7 @@ class Highlighter(StagePlanner):
         self.registered: dict[str, tuple[Surface, np.ndarray]] = {}  # anomaly id -> (its surface, its cells)
 
     def on_anomalies(self, msg: AnomalyDetections) -> None:
-        """The registrar's anomaly masks (moved as their registered places are): what a frame's own
+        """The registrar's anomaly masks (moved by the robot's self-calibration): what a frame's own
         segmentation is matched against."""
         self.registered = {}
         for k, grid in enumerate(msg.grids):
