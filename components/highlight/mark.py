@@ -15,8 +15,8 @@ cross is then seen through the same pose (the module switched on, the arm not mo
 error moves both alike and drops out of their difference. Where the frame cannot place the anomaly
 there is no mark: too little agreement (IoU under ``min_iou``), or a shift the agreement does not
 pin (moving ``flat_cells`` either way along s or t makes fewer than ``min_cells`` more cells
-disagree: a view inside a large stain sees no outline). Written here: a small 2-D search of binary overlap (cf. ``anomalies.merge.aligned``);
-no library registers masks so.
+disagree: a view inside a large stain sees no outline). Written here: a small 2-D search of binary
+overlap (cf. ``anomalies.merge.aligned``); no library registers masks so.
 """
 from __future__ import annotations
 

@@ -84,10 +84,10 @@ class Highlighter(StagePlanner):
         segmentation is matched against."""
         self.registered = {}
         for k, grid in enumerate(msg.grids):
-            labels = msg.mask(k)
+            surface, labels = Surface.of_grid(grid), msg.mask(k)
             for a in msg.accepted:
                 if a.surface == grid.surface:
-                    self.registered[a.id] = (Surface.of_grid(grid), labels == a.label)
+                    self.registered[a.id] = (surface, labels == a.label)
 
     def on_patches(self, msg: SurfacePatches) -> None:
         self.surfaces = list(msg.patches)
@@ -188,8 +188,8 @@ class Highlighter(StagePlanner):
         the wall (its pose translated: the spot moves by as much on the plane, whatever the beam's
         angle), the joints solved from the present ones (the same posture, the same calibration
         errors), and the cross looked at again, up to ``servo_steps`` times. An anomaly likewise,
-        where the frame with the module off placed it (``_anomaly_on_wall``: its registered place
-        moved onto that frame's own segmentation of it; aiming through the calibrated pose left
+        where the frame with the module off placed it (``_anomaly_on_wall``: its registered cells
+        laid on that frame's own segmentation of it; aiming through the calibrated pose left
         the beam 0.7-2.5 mm off the registered place on seed 7). Where nothing placed the defect
         (no head seen, an anomaly the frame could not place, other kinds): the cross is carried
         onto the wall through the D415 pose the registrar's self-calibration gives (the frame the
