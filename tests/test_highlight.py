@@ -105,6 +105,23 @@ def test_a_dark_heads_centre_is_found_to_a_fraction_of_a_pixel_from_a_rough_gues
 
 
 
+def test_a_head_by_an_inside_corner_is_centred_on_itself_though_the_other_wall_is_bright():
+    """Recorded on seed 7 (highlight_0021, screw_17 2 cm from the inside corner, seen from 40 deg):
+    the board at 80 grey levels, the other wall at 150 from 10 px right of the head, the corner's
+    edge a dark column between. The ring's plain std (32) left no pixel dark enough and the Hough
+    centre, 2.5 px towards the corner, was kept: the beam landed 5.9 mm from the head."""
+    rng = np.random.default_rng(1)
+    gray = 80 + rng.normal(0, 1.5, (120, 160))
+    ys, xs = np.mgrid[0:120, 0:160]
+    head = np.array([79.0, 60.0])
+    gray[np.hypot(xs - head[0], ys - head[1]) <= 2.6] = 25
+    gray[:, 88] = 44  # the corner's edge
+    gray[:, 89:] = 150 + rng.normal(0, 2.5, (120, 71))  # the other wall
+    gray = gray.clip(0, 255).astype(np.uint8)
+    found = dark_centroid(gray, head + [2.5, 0.5], 4.6)
+    assert np.linalg.norm(found - head) < 0.4, found
+
+
 def test_a_head_by_the_images_border_is_centred_on_itself_not_on_the_dark_rows_beside_it():
     """Recorded on seed 3 (s3n, highlight_0005): a stray red pixel on the head, painted out,
     left a Hough circle twice the head's size, whose centroid took in the image's dark bottom

@@ -111,7 +111,8 @@ def nearest_head(rgb: np.ndarray, expected_px: np.ndarray, within_px: float, rad
 
 def dark_centroid(gray: np.ndarray, centre: np.ndarray, radius: float) -> np.ndarray:
     """The head's centre to a fraction of a pixel: the centroid of how much darker than the board
-    (the median of a ring around it) each pixel within 1.5 radii is. The Hough centre is on the
+    (the median of a ring around it, beyond three of its robust deviations) each pixel within 1.5
+    radii is. The Hough centre is on the
     accumulator's 1 px grid and, for a 5 px head seen obliquely, 2-3 px off."""
     h, w = gray.shape
     r = max(radius, 2.0)
@@ -123,8 +124,13 @@ def dark_centroid(gray: np.ndarray, centre: np.ndarray, radius: float) -> np.nda
     ring = (dist >= 1.8 * r) & (dist <= 2.5 * r)
     if ring.sum() < 8:
         return np.asarray(centre, float)
+    # the board's level and spread, robustly: by an inside corner part of the ring is the other
+    # wall, lit differently (seed 7's screw_17, 2 cm from the corner: a ring std of 32 grey levels
+    # against the board's 1.5 left no pixel dark enough, the 2.5 px-off Hough centre was kept and
+    # the beam, seen from 40 deg, landed 5.9 mm from the head)
     board = float(np.median(patch[ring]))
-    weight = np.clip(board - patch - 3.0 * float(np.std(patch[ring])), 0.0, None) * (dist <= 1.5 * r)
+    spread = 1.4826 * float(np.median(np.abs(patch[ring] - board)))
+    weight = np.clip(board - patch - 3.0 * spread, 0.0, None) * (dist <= 1.5 * r)
     if weight.sum() <= 0:
         return np.asarray(centre, float)
     # only the dark blob nearest the centre: a Hough circle too large for the head reaches other dark
