@@ -249,6 +249,12 @@ class Children:
             if silent > timeout:
                 if self._busy(c, _cpu_seconds(c), timeout):  # in a call that holds the GIL: slow, not hung
                     c.last_heartbeat, c.cpu_s = now, None
+                    # said on the bus too: its peers count the supervisor's word as hearing from it, and
+                    # a consumer in lockstep waits for what it owes instead of giving up on its silence
+                    # (seed 11's registrar, four missions on 2 cores, silent for 300 s: the highlight
+                    # skipped its defects and pointed at none)
+                    self.announce(c.name, "running", detail=f"computing, no heartbeat for {silent:.0f} s",
+                                  incarnation=c.incarnation)
                     continue
                 c.proc.kill()
                 c.proc.wait()

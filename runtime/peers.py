@@ -23,7 +23,8 @@ PEER_ALIVE_S = 10.0  # a peer heard from this recently is waited for (a back-pre
 PRODUCER_SILENT_S = 300.0  # a producer not heard from for this long cannot hand on what it owes. Long: a
 # node in a native call that holds Python's lock does not beat (seed 5's registrar, four heavy processes on
 # 2 cores, was silent for 31 s), and the supervisor says when a node it runs is gone ("aborted", or
-# "restarting" with a new incarnation); this is for a producer nobody supervises here
+# "restarting" with a new incarnation) and, while one computes without beating, that it is "running"
+# (heard from, through it); this is for a producer nobody supervises here
 
 
 def consumers_by_wiring(mission: Mission, me: str) -> dict[str, set[str]]:

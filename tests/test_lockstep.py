@@ -259,6 +259,20 @@ def test_a_granted_message_is_waited_for_while_its_producer_lives_and_given_up_w
     assert gate.take(("fast/value", "fast", 0, 4), threading.Event()) is None
     assert time.monotonic() - start < 0.5
     assert logged[-1][0] == "error" and "fast was restarted (incarnation 1)" in logged[-1][1]
+    # silent but vouched for: the supervisor says it is running (computing, no heartbeat): waited on
+    def vouched_then_sends(until: float):
+        while time.monotonic() < until:
+            watch.on_life(RawMessage("_lifecycle/runtime", Lifecycle.codec().encode(
+                Lifecycle(node="fast", state="running", detail="computing, no heartbeat for 2 s", incarnation=1))))
+            time.sleep(0.1)
+        with gate.cv:
+            gate.inbox[("fast/value", "fast", 1, 9)] = RawMessage("fast/value", b"vouched")
+            gate.cv.notify_all()
+
+    start = time.monotonic()
+    threading.Thread(target=vouched_then_sends, args=(start + 1.5,), daemon=True).start()
+    assert gate.take(("fast/value", "fast", 1, 9), threading.Event()).body == b"vouched"
+    assert time.monotonic() - start >= 1.4
     start = time.monotonic()  # incarnation 1 falls silent
     assert gate.take(("fast/value", "fast", 1, 0), threading.Event()) is None
     assert 0.3 <= time.monotonic() - start < 1.5

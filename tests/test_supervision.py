@@ -249,6 +249,9 @@ nodes:
     assert proc.returncode == 0, proc.stderr
     assert len(messages(out, "worker/done")) >= 1
     assert "not taken for hung" in proc.stderr
+    # and said so on the bus, where its peers count it as hearing from it (lockstep consumers wait on)
+    vouched = [e for e in messages(out, "_lifecycle/runtime") if e["node"] == "worker" and e["state"] == "running"]
+    assert vouched and "computing, no heartbeat" in vouched[0]["detail"], messages(out, "_lifecycle/runtime")
 
 
 @pytest.mark.parametrize("computing", [True, False])
