@@ -576,3 +576,29 @@ def test_frames_a_millimetre_apart_are_aligned_before_they_vote_so_a_thin_crack_
     same = [crack.copy() for _ in range(4)]
     assert all((m == crack).all() for m in aligned(same, same, weight[:4], 3)[0])
     assert (aligned(said[:2], said[:2], weight[:2], 3)[0][1] == said[1]).all()
+
+
+def test_a_cracks_pieces_are_linked_along_it_but_not_across_a_long_gap_or_sideways():
+    """``continuity.linked``: seed 7's crack_00 came out of the vote in 17 pieces (its one-pixel
+    hairline stretches lost to the blur). Pieces of a line a few cells apart are joined along it;
+    a gap longer than the limit stays; a piece beside the line (a parallel stroke 6 cells off)
+    is not joined sideways to it."""
+    from components.anomalies.continuity import linked
+
+    line = np.zeros((120, 60), np.uint8)
+    cv2.line(line, (10, 5), (40, 115), 1, 2)
+    region = line.astype(bool).copy()
+    region[30:36] = False  # a 6-row gap: linked
+    region[60:64] = False  # a 4-row gap: linked
+    region[85:105] = False  # a 20-row gap: too long
+    out = linked(region, max_gap_cells=10)
+    count, _ = cv2.connectedComponents(out.astype(np.uint8), connectivity=8)
+    assert count - 1 == 2, count - 1  # the two short gaps closed, the long gap left
+    assert (out & ~region).sum() < 16 and not out[88:102].any()  # thin links only, nothing in the long gap
+    added = out & ~region
+    assert (line.astype(bool) | cv2.dilate(line, np.ones((3, 3), np.uint8)).astype(bool))[added].all()  # on the line
+    side = np.zeros((120, 60), bool)
+    side[20:50, 10:12] = True  # a vertical stroke
+    side[20:50, 18:20] = True  # another beside it, 6 cells off: parallel, never along the gap
+    assert (linked(side, max_gap_cells=10) == side).all()
+    assert (linked(line.astype(bool), 10) == line.astype(bool)).all()  # one piece: as it was

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from components.anomalies.continuity import linked
 from components.anomalies.creases import facing
 from components.anomalies.edges import pixel_area_mm2, rim
 from components.anomalies.fusion import FusionConfig, fuse, view_weight
@@ -71,7 +72,8 @@ class SurfaceVotes:
     def __init__(self, surfaces: list[Surface], assign_m: float = 0.06, vote: float = 0.5, max_normal_deg: float = 30.0,
                  judge_margin_px: int = 12, feather_m: float = 0.3, join_m: float = 0.015,
                  min_area_mm2: float = 150.0, crack_width_mm: float = 12.0, fusion: FusionConfig = FusionConfig(),
-                 relief_config: ReliefConfig = ReliefConfig(), align_m: float = 0.0, area_reach_m: float | None = None):
+                 relief_config: ReliefConfig = ReliefConfig(), align_m: float = 0.0, area_reach_m: float | None = None,
+                 link_m: float = 0.0):
         self.surfaces = surfaces
         self.fusion = fusion
         self.cos_normal = float(np.cos(np.radians(max_normal_deg)))
@@ -80,6 +82,7 @@ class SurfaceVotes:
         self.join_cells = 2 * int(round(join_m / 2 / surfaces[0].px_m)) + 1 if surfaces else 1
         self.assign_m, self.vote = assign_m, vote
         self.align_cells = int(round(align_m / surfaces[0].px_m)) if surfaces else 0
+        self.link_cells = link_m / surfaces[0].px_m if surfaces else 0.0
         self.area_reach_cells = None if area_reach_m is None or not surfaces else int(round(area_reach_m / surfaces[0].px_m))
         self.min_area_mm2, self.crack_width_mm = min_area_mm2, crack_width_mm
         self.seen = [np.zeros(s.width * s.height, np.uint16) for s in surfaces]
@@ -372,6 +375,8 @@ class SurfaceVotes:
         # as in the plain vote: a cell the frames' lifted pixels skipped is not a hole (a frame at
         # 0.5 m, its pixel wider than a cell, left seed 7's crack_01 with rows of them: IoU 0.65 -> 0.73)
         answer = (cv2.morphologyEx(answer.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0) & local_near
+        if self.link_cells and voted.any() and self._thin(surface, voted):  # a crack's lost hairline stretches
+            answer = linked(answer, self.link_cells) & local_near
         region = np.zeros(near.shape, bool)
         region[r0:r1, c0:c1] = answer
         counted = judged & local_near

@@ -40,6 +40,8 @@ class PipelineConfig(BaseModel):
                                           "measured in the README: none places them best at the close scan's standoff")
     align_m: float = Field(0.003, ge=0, description="each frame's flagged cells of a candidate may move this far "
                            "(whole cells) to lie best on the other frames' vote (0: not moved)")
+    link_m: float = Field(0.01, ge=0, description="a crack's pieces are linked across gaps up to this long, "
+                          "along the crack (``continuity``: its hairline stretches are below the detector's blur; 0: not)")
     area_reach_m: float | None = Field(0.003, ge=0, description="a candidate's area is the frames' flagged area "
                                        "within this of its blended cells (as far as the frames' misregistration; "
                                        "None: all of its neighbourhood's)")
@@ -51,7 +53,8 @@ class AnomalyPipeline:
         self.surfaces = [Surface.of_patch(name, p, c.mm_per_px, c.margin_m) for name, p in surfaces]
         self.votes = SurfaceVotes(self.surfaces, c.assign_m, c.vote, min_area_mm2=c.edges.min_area_mm2,
                                   crack_width_mm=c.crack_width_mm, fusion=c.fusion, relief_config=c.relief,
-                                  align_m=c.align_m, area_reach_m=c.area_reach_m)
+                                  align_m=c.align_m, area_reach_m=c.area_reach_m,
+                                  link_m=c.link_m)
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
             ranges: LaserRanges | None = None, capture_id: str = "") -> tuple[Regions, np.ndarray, int]:
