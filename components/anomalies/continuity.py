@@ -6,8 +6,9 @@ links between them missing, and its centroid (where the laser is aimed) 3.7 mm t
 end. Each piece is joined to its neighbours by the shortest segment between them, as a minimum
 spanning tree over the pieces (scipy's), only across gaps up to ``max_gap_cells`` and only along
 the crack: the segment within ``max_angle_deg`` of the direction of each piece long enough to have
-one. The frames' area is not changed by it (what they flagged is what they covered). Written here: the endpoint linking is a few lines on top of OpenCV's components and scipy's
-tree; no library links crack fragments.
+one. The frames' area is not changed by it (what they flagged is what they covered). Written
+here: the endpoint linking is a few lines on top of OpenCV's components and scipy's tree; no
+library links crack fragments.
 """
 from __future__ import annotations
 
@@ -43,11 +44,12 @@ def linked(region: np.ndarray, max_gap_cells: float, max_angle_deg: float = 35.0
                 ends[(i, j)] = (pieces[i][a], pieces[j][b])
     out = region.astype(np.uint8)
     cos_max = np.cos(np.radians(max_angle_deg))
+    directions = [_direction(p) for p in pieces]
     for i, j in zip(*minimum_spanning_tree(csr_matrix(gaps)).nonzero()):
         i, j = min(i, j), max(i, j)
         a, b = ends[(i, j)]
         step = (b - a) / max(float(np.linalg.norm(b - a)), 1e-9)
-        along = [abs(float(step @ d)) >= cos_max for d in (_direction(pieces[i]), _direction(pieces[j])) if d is not None]
+        along = [abs(float(step @ d)) >= cos_max for d in (directions[i], directions[j]) if d is not None]
         if all(along):  # (two blobs with no direction of their own: the gap alone decides)
             cv2.line(out, (int(a[1]), int(a[0])), (int(b[1]), int(b[0])), 1, 1)
     return out > 0

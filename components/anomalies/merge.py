@@ -360,7 +360,8 @@ class SurfaceVotes:
             mm2[fr[here] - r0, fc[here] - c0] = f.flagged_mm2[here]
             said_by.append(said)
             mm2_by.append(mm2)
-        if self.align_cells and voted.any() and self._thin(surface, voted):
+        thin = voted.any() and self._thin(surface, voted)
+        if self.align_cells and thin:
             said_by, mm2_by = aligned(said_by, mm2_by, weight_by, self.align_cells)
         for f, weight, said, mm2 in zip(frames, weight_by, said_by, mm2_by):
             yes += weight * said
@@ -375,7 +376,7 @@ class SurfaceVotes:
         # as in the plain vote: a cell the frames' lifted pixels skipped is not a hole (a frame at
         # 0.5 m, its pixel wider than a cell, left seed 7's crack_01 with rows of them: IoU 0.65 -> 0.73)
         answer = (cv2.morphologyEx(answer.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0) & local_near
-        if self.link_cells and voted.any() and self._thin(surface, voted):  # a crack's lost hairline stretches
+        if self.link_cells and thin:  # a crack's lost hairline stretches
             answer = linked(answer, self.link_cells) & local_near
         region = np.zeros(near.shape, bool)
         region[r0:r1, c0:c1] = answer

@@ -53,8 +53,7 @@ class AnomalyPipeline:
         self.surfaces = [Surface.of_patch(name, p, c.mm_per_px, c.margin_m) for name, p in surfaces]
         self.votes = SurfaceVotes(self.surfaces, c.assign_m, c.vote, min_area_mm2=c.edges.min_area_mm2,
                                   crack_width_mm=c.crack_width_mm, fusion=c.fusion, relief_config=c.relief,
-                                  align_m=c.align_m, area_reach_m=c.area_reach_m,
-                                  link_m=c.link_m)
+                                  align_m=c.align_m, area_reach_m=c.area_reach_m, link_m=c.link_m)
 
     def add(self, rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_camera: np.ndarray,
             ranges: LaserRanges | None = None, capture_id: str = "") -> tuple[Regions, np.ndarray, int]:
