@@ -3,7 +3,8 @@
 # each screw found (loose / recessed / ok). The wall has two loose and two recessed screws. Last,
 # the registrar: the overview Kinect frame is its site model, the D415 frames its local model
 # (frame after frame by ICP), CICP between them, and the world-locked defect map; the laser
-# cross-line then points at each defect in turn.
+# cross-line then points at each defect in turn. Two surveyed targets on the floor (site.control_points),
+# each seen from three postures after the overview, tie the robot's self-calibration to the site frame.
 name: screws_small
 description: sweep of leg B, screw detection, laser check of each screw, registration (lockstep)
 seed: 7
@@ -19,6 +20,9 @@ site:
   nominal_surfaces:
     - {id: wall_a, start_m: [2.1, 1.6], end_m: [3.6, 1.6], height_m: 1.98}
     - {id: wall_b, start_m: [3.6, 1.6], end_m: [3.6, 0.855], height_m: 1.98}
+  control_points:             # surveyed targets on the floor (their printed centres, 0.5 mm up)
+    - {id: cp_a, position_m: [2.85, 1.15, 0.0005], sigma_mm: 0.1}
+    - {id: cp_b, position_m: [3.2, 1.0, 0.0005], sigma_mm: 0.1}
 robot: {}
 nodes:
   - name: sim
@@ -34,8 +38,12 @@ nodes:
     inputs: {status: [sweep/status, screw_check/status, registrar/status, highlight/status]}
   - name: sweep
     component: components.sweep.node:Sweep
-    config: {faces: [wall_b], rows: 6, columns_per_metre: 2.7, overview: true, speed_scale: 1.0}
+    config: {faces: [wall_b], rows: 6, columns_per_metre: 2.7, overview: true, speed_scale: 1.0,
+             survey_views: [[0.0, 0.15, 0.45, 0.0], [0.12, 0.2, 0.5, 90.0], [-0.1, 0.1, 0.55, -90.0]]}
     inputs: {stage: sequencer/stage, result: arm/result, captures: sim/captures}
+  - name: survey
+    component: components.survey.node:SurveyFinder
+    inputs: {capture: sim/captures}
   - name: screws
     component: components.screws.node:ScrewDetector
     inputs: {capture: sim/captures}
@@ -47,7 +55,7 @@ nodes:
     component: components.registration.node:Registrar
     config: {site_stage: scan, from_stage: scan}   # the sweep's overview Kinect frame is the site model
     inputs: {capture: sim/captures, stage: sequencer/stage, screws: screws/screws,
-             checked_screws: screw_check/screws, screw_frames: screws/frame}
+             checked_screws: screw_check/screws, screw_frames: screws/frame, control_points: survey/sightings}
   - name: highlight
     component: components.highlight.node:Highlighter
     config: {speed_scale: 1.0}

@@ -84,6 +84,7 @@ class Capture:
     laser_cross: bool = False  # the laser cross-line module was on (its lines are in the colour image)
     steering: bool = False  # taken to steer the arm, not as a view of the site (the detectors skip it)
     calibration: bool = False  # a view for the self-calibration: its pose error is not its neighbours'
+    survey: bool = False  # a view of the site's control points on the floor (the detectors skip it)
 
     manifest: ClassVar[type] = CaptureInfo
     part_types: ClassVar[dict[str, type]] = {"color": RawImage, "depth": RawImage,
@@ -115,4 +116,4 @@ class Capture:
                                            valid_fraction=s.valid_fraction,
                                            topics={role: ref.topic for role, ref in s.parts.items()})
         return cls(info.capture_id, info.header, frames, list(info.joints), info.laser_cross, info.steering,
-                   info.calibration)
+                   info.calibration, info.survey)

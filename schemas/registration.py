@@ -53,6 +53,24 @@ class SiteRegistration(_Strict):
     applied: Matrix4
 
 
+class ControlPointSighting(_Strict):
+    """A survey target's centre found in one frame (``components.survey``)."""
+
+    control_point: str = Field(description="its id in the mission's site.control_points")
+    pixel_uv: tuple[float, float] = Field(description="the quadrants' saddle point, sub-pixel")
+    position_m: Vec3 = Field(description="believed world position: the pixel's ray met with the floor's depth")
+    contrast: float = Field(ge=0, description="dark vs bright quadrants, grey levels (0-255)")
+
+
+class ControlPointFrame(Message):
+    """The survey-target finder's view of one D415 capture."""
+
+    schema_name = "qam.ControlPointFrame"
+    capture_id: str
+    image_topic: str = Field("", description="the colour image the pixels refer to")
+    sightings: list[ControlPointSighting] = Field(default_factory=list)
+
+
 class OriginEstimate(_Strict):
     """One URDF joint origin's error as the self-calibration estimated it (see ``components.robot.origins``)."""
 
@@ -67,6 +85,10 @@ class RobotCalibration(_Strict):
 
     frame: str = Field(description="the sensor frame whose chain was estimated")
     screws: int = Field(0, ge=0, description="screws seen from two captures or more")
+    control_points: int = Field(0, ge=0, description="surveyed targets sighted (they tie the estimate to the site frame)")
+    control_point_error_mm: float | None = Field(None, ge=0, description="rms across-ray distance of their sightings "
+                                                 "from their surveyed centres, believed poses")
+    control_point_error_after_mm: float | None = Field(None, ge=0, description="... with the estimated errors")
     sightings: int = Field(0, ge=0, description="their sightings used")
     rejected: int = Field(0, ge=0, description="sightings dropped as outliers")
     residual_before_mm: float = Field(0.0, ge=0, description="rms across-ray disagreement of a screw's sightings, believed poses")

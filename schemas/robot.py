@@ -105,6 +105,8 @@ class CaptureRequest(Message):
                                               "of the site: the detectors skip it")
     calibration: bool = Field(False, description="a view for the robot's self-calibration (screws seen again from "
                               "another posture): the screw detector takes it, the anomaly detector not")
+    survey: bool = Field(False, description="a view of the site's control points (surveyed targets on the floor): "
+                         "only the survey finder and the self-calibration take it")
 
 
 class PartRef(BaseModel):
@@ -142,6 +144,7 @@ class CaptureInfo(Message):
                                                  "colour image (not a frame for the detectors)")
     steering: bool = Field(False, description="taken to steer the arm, not as a view of the site (the detectors skip it)")
     calibration: bool = Field(False, description="a view for the self-calibration (the anomaly detector skips it)")
+    survey: bool = Field(False, description="a view of the site's control points (the detectors skip it)")
 
 
 class CaptureTruth(Message):

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from schemas.site import ControlPoint
+
 
 class _Spec(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -89,3 +91,6 @@ class SceneSpec(_Spec):
     anomalies: AnomalySpec = Field(default_factory=AnomalySpec)
     distractors: DistractorSpec = Field(default_factory=DistractorSpec)
     track_length_m: float = Field(5.8, gt=0)
+    control_points: list[ControlPoint] = Field(default_factory=list, description="survey targets on the floor, "
+                                               "as the mission's site states them (each really lies off its stated "
+                                               "centre by the survey's error, drawn from the seed)")

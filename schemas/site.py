@@ -4,7 +4,11 @@ The paper's robot explores an unknown site, so this is deliberately little: the 
 explore (a box), the floor, the robot's own track, and optionally the inspected walls as a drawing
 or a BIM model gives them: *nominal* (as designed) geometry, flat and square, without the bulges,
 the corner error or the defects that the inspection is there to find. Keep-out boxes are what a
-site manager declares ("cabinet here"). Everything else the robot must measure.
+site manager declares ("cabinet here"). Control points are what a surveyor leaves on a site:
+printed targets fixed to the floor whose centres were measured in the site frame (a total station
+or a laser tracker), each to its stated accuracy; the robot sights them to tie its own frame to the
+site's (the one thing its own sensors cannot tell: where along its track it really stands).
+Everything else the robot must measure.
 """
 from __future__ import annotations
 
@@ -102,6 +106,18 @@ class NominalSurface(_Strict):
                                                        (self.length_m, self.height_m), (0, self.height_m))])
 
 
+class ControlPoint(_Strict):
+    """A surveyed target on the floor: a disc of four black and white quadrants (a survey target),
+    its centre measured at ``position_m`` to ``sigma_mm``. The quadrants' edges run along world x
+    and y."""
+
+    id: str = Field(pattern=r"^[a-z][a-z0-9_]*$")
+    position_m: Vec3 = Field(description="the target's printed centre as surveyed (on the floor: the tile's face "
+                             "is 0.5 mm up)")
+    sigma_mm: float = Field(0.1, ge=0, le=10, description="the survey's accuracy, 1 sigma per axis")
+    radius_mm: float = Field(40.0, gt=5, le=300, description="of the quadrant disc (a white border around it)")
+
+
 class SiteSpec(_Strict):
     bounds: Box = Field(description="the bounded space the robot may explore and map")
     floor_z_m: float = Field(0.0, description="floor height in the world frame")
@@ -111,6 +127,8 @@ class SiteSpec(_Strict):
     keep_out: list[Box] = Field(default_factory=list, description="volumes declared occupied (the arm avoids them)")
     clear: list[Box] = Field(default_factory=list, description="volumes declared empty at the start (e.g. the "
                              "robot's corridor along its track): the map starts with them free")
+    control_points: list[ControlPoint] = Field(default_factory=list, description="surveyed targets on the floor "
+                                               "(their centres in the site frame), if the site has them")
 
     @model_validator(mode="after")
     def _inside(self) -> "SiteSpec":
@@ -124,6 +142,15 @@ class SiteSpec(_Strict):
         ids = [s.id for s in self.nominal_surfaces]
         if len(set(ids)) != len(ids):
             raise ValueError(f"nominal_surfaces: duplicate ids in {ids}")
+        for i, c in enumerate(self.control_points):
+            if not self.bounds.contains(c.position_m, 1e-6):
+                raise ValueError(f"control_points[{i}] ({c.id}): {list(c.position_m)} is outside bounds")
+            if abs(c.position_m[2] - self.floor_z_m) > 0.01:
+                raise ValueError(f"control_points[{i}] ({c.id}): z {c.position_m[2]} is not on the floor "
+                                 f"(floor_z_m {self.floor_z_m})")
+        ids = [c.id for c in self.control_points]
+        if len(set(ids)) != len(ids):
+            raise ValueError(f"control_points: duplicate ids in {ids}")
         return self
 
     def nominal(self, surface_id: str) -> NominalSurface:

@@ -64,11 +64,17 @@ def _sightings(kin, real, views, rng, across_mm=0.3, along_mm=1.5):
             x = np.linalg.inv(true) @ np.append(P, 1.0)
             if not (0.2 < x[2] < 1.0 and abs(x[0] / x[2]) < 0.6 and abs(x[1] / x[2]) < 0.35):
                 continue
-            ray = x[:3] / np.linalg.norm(x[:3])
-            noise = rng.normal(0, across_mm / 1000, 3)
-            noise += (rng.normal(0, along_mm / 1000) - noise @ ray) * ray
-            out.append((cid, (believed @ np.append(x[:3] + noise, 1.0))[:3]))
+            out.append((cid, _reported(x[:3], believed, rng, across_mm, along_mm)))
     return out, joints
+
+
+def _reported(x: np.ndarray, believed: np.ndarray, rng, across_mm: float, along_mm: float) -> np.ndarray:
+    """A point at ``x`` in the real camera's frame, plus a sighting's noise (across and along its
+    ray), carried to the world through the believed pose."""
+    ray = x / np.linalg.norm(x)
+    noise = rng.normal(0, across_mm / 1000, 3)
+    noise += (rng.normal(0, along_mm / 1000) - noise @ ray) * ray
+    return (believed @ np.append(x + noise, 1.0))[:3]
 
 
 def _along_wall_error(kin, real, views, correction=None) -> np.ndarray:
@@ -244,3 +250,68 @@ def test_a_calibration_view_goes_to_the_screws_not_to_the_anomaly_mosaic():
     node.pipeline = SimpleNamespace(add=lambda *a: added.append(a))
     node.on_capture(SimpleNamespace(get=lambda sensor: frame, steering=False, laser_cross=False, calibration=True))
     assert not added
+
+
+CONTROL_POINTS = [np.array([2.5, 1.1, 0.0005]), np.array([3.3, 1.15, 0.0005])]
+
+
+def _survey_views(kin: Kinematics) -> list[np.ndarray]:
+    """Postures looking down at each control point from 0.45-0.55 m, tilted and rolled three ways."""
+    from components.planning.stage import look_at
+
+    rng = np.random.default_rng(1)
+    out = []
+    for C in CONTROL_POINTS:
+        for dx, dy, h, roll in [(0.0, -0.15, 0.45, 0), (0.12, -0.2, 0.5, 90), (-0.12, -0.1, 0.55, -90)]:
+            eye = C + np.array([dx, dy, h])
+            R = look_at(eye, C) @ pin.rpy.rpyToMatrix(0.0, 0.0, np.radians(roll))
+            res = kin.ik(pin.SE3(R, eye), "d415_optical", rng=rng)
+            if res.ok:
+                out.append(res.q)
+    return out
+
+
+def _references(kin, real, views, rng, survey_mm=0.1, across_mm=0.2, along_mm=1.5):
+    """The control points as the finder reports them (see ``_sightings``), from their own captures."""
+    from components.registration.calibration import Reference
+
+    out, joints = [], {}
+    for i, q in enumerate(views):
+        cid = f"survey_{i:04d}"
+        joints[cid] = list(q)
+        true, believed = real.fk(q, "d415_optical").homogeneous, kin.fk(q, "d415_optical").homogeneous
+        for k, C in enumerate(CONTROL_POINTS):
+            real_C = C + np.append(np.random.default_rng(100 + k).normal(0, survey_mm / 1000, 2), 0.0)
+            x = np.linalg.inv(true) @ np.append(real_C, 1.0)
+            if not (0.2 < x[2] < 1.0 and abs(x[0] / x[2]) < 0.5 and abs(x[1] / x[2]) < 0.3):
+                continue
+            out.append(Reference(cid, _reported(x[:3], believed, rng, across_mm, along_mm), C, survey_mm / 1000))
+    return out, joints
+
+
+def test_control_points_tell_where_the_robot_stands_which_screws_cannot(scan):
+    """Over eight robots: with two surveyed targets on the floor, each seen from three postures,
+    the frames' error along the wall falls far below what the screws alone leave (their common
+    part, the track's placement, is now seen), and the held-out check sees it."""
+    kin, views = scan
+    survey = _survey_views(kin)
+    assert len(survey) == 6
+    spec = RobotSpec()
+    alone, tied, errors = [], [], []
+    for seed in range(8):
+        real = Kinematics(xml=real_urdf(draw_errors(spec, seed)))
+        rng = np.random.default_rng(seed)
+        sightings, joints = _sightings(kin, real, views, rng)
+        refs, survey_joints = _references(kin, real, survey, rng)
+        assert len(refs) == 6
+        screws_only = self_calibrate(sightings, _screws(sightings), joints, spec)
+        cal = self_calibrate(sightings, _screws(sightings), {**joints, **survey_joints}, spec, references=refs)
+        assert cal.report.control_points == 2
+        assert cal.report.control_point_error_after_mm < cal.report.control_point_error_mm
+        errors.append((cal.report.control_point_error_mm, cal.report.control_point_error_after_mm))
+        alone.append(_along_wall_error(kin, real, views, screws_only.correction).mean())
+        tied.append(_along_wall_error(kin, real, views, cal.correction).mean() if cal.applied else np.inf)
+    alone, tied = np.array(alone), np.array(tied)
+    print("screws alone", alone.round(2), "with control points", tied.round(2), "control point error", errors)
+    assert np.isfinite(tied).sum() >= 7, tied  # applied: the held-out control point agrees better
+    assert np.median(tied) < 0.6 * np.median(alone), (alone.round(2), tied.round(2))

@@ -47,9 +47,9 @@ def test_the_cross_the_sim_draws_is_found_where_the_beam_meets_the_wall(wall, fa
     pose[:3, :3], pose[:3, 3] = R, eye
     found = find_cross(lit)
     assert found is not None
-    # the crossing's ray meets the wall where the beam does (pixel (0, 0) spans 0..1 in the sim's K)
+    # the crossing's ray meets the wall where the beam does (pixel (0, 0)'s centre at (0, 0): OpenCV's convention)
     normal = np.array([-1.0, 0.0, 0.0]) if face is WALL_B else np.array([0.0, -1.0, 0.0])
-    spot = on_wall(found + 0.5, unit.true_K, np.zeros(5), pose, hit, normal)
+    spot = on_wall(found, unit.true_K, np.zeros(5), pose, hit, normal)
     assert np.linalg.norm(spot - hit) < 0.4e-3, (spot, hit)
 
 

@@ -129,3 +129,29 @@ def test_the_d415_servos_the_cross_onto_each_screw_head(screws_run):
     assert all(info[v["capture_id"]]["laser_cross"] for v in plan)
     assert np.median(final) < 1.0 and np.median(final) < 0.6 * np.median(first), (first, final)
     assert sum(e < 1.5 for e in final) >= 0.7 * len(final), final
+
+
+def test_the_control_points_tie_the_self_calibration_to_the_site_frame(screws_run):
+    """The sweep looks at the site's two surveyed targets from three postures each; the survey
+    finder sights every target in every one of those frames and in no other; the screw detector
+    does not take the floor views; the self-calibration, tied to them, brings their sightings from
+    millimetres off their surveyed centres to a fraction of one, and the screws with them."""
+    survey = [m for m in messages(screws_run, "sim/captures") if m["survey"]]
+    assert len(survey) == 6 and all(m["capture_id"].startswith("survey_") for m in survey)
+    frames = messages(screws_run, "survey/sightings")  # the frames a target was in view of, unhidden
+    seen = [f for f in frames if f["sightings"]]
+    assert sorted(f["capture_id"] for f in seen) == sorted(m["capture_id"] for m in survey)
+    assert {s["control_point"] for f in seen for s in f["sightings"]} == {"cp_a", "cp_b"}
+    assert sum(len(f["sightings"]) for f in seen) >= 6
+    assert not {f["capture_id"] for f in messages(screws_run, "screws/frame")} & {f["capture_id"] for f in frames}
+    defects = messages(screws_run, "registrar/defects")[-1]
+    cal = defects["calibration"]
+    assert cal["applied"] and cal["control_points"] == 2
+    assert cal["control_point_error_after_mm"] < 0.5 < cal["control_point_error_mm"], cal
+    # and the screws land where they are: the robot's common offset, which no screw shows, is gone
+    # (without the control points: 2.88 mm at the median, 4.59 at most; with them 1.40 / 1.94)
+    truth = json.loads((screws_run / "scene" / "ground_truth.json").read_text())["screws"]
+    T = np.array([t["position_m"] for t in truth if t["surface"] == "wall_b"])
+    errors = [1e3 * np.linalg.norm(T - d["position_m"], axis=1).min() for d in defects["defects"] if d["kind"] == "screw"]
+    errors = [e for e in errors if e < 10]  # wall_b's (the other wall's corner screw is not)
+    assert len(errors) >= 10 and np.median(errors) < 2.0, errors

@@ -272,4 +272,24 @@ def test_pinhole_rays_have_unit_depth():
     K = KINECT.K()
     rays = pinhole_rays(K, 8, 6)
     assert np.allclose(rays[..., 2], 1.0)
-    assert np.allclose(rays[0, 0, :2], [(0.5 - K[0, 2]) / K[0, 0], (0.5 - K[1, 2]) / K[1, 1]])
+    # pixel (col, row)'s centre at image coordinates (col, row): OpenCV's convention, the one K is stated in
+    assert np.allclose(rays[0, 0, :2], [(0.0 - K[0, 2]) / K[0, 0], (0.0 - K[1, 2]) / K[1, 1]])
+    assert np.allclose(rays[5, 7, :2], [(7.0 - K[0, 2]) / K[0, 0], (5.0 - K[1, 2]) / K[1, 1]])
+    assert np.allclose(KINECT.K()[:2, 2], [(512 - 1) / 2, (424 - 1) / 2])  # the image's centre, in that convention
+
+
+def test_a_rendered_point_lands_on_the_pixel_opencv_projects_it_to():
+    """What the detectors find with OpenCV (Hough, cornerSubPix, Canny) is read back through the
+    same K: the renderer must put a point where ``cv2.projectPoints`` says (a half-pixel mismatch
+    of conventions moved every lifted feature 0.4 mm at the close scan's standoff)."""
+    import cv2
+
+    K = np.array([[100.0, 0, 31.3], [0, 100.0, 23.7], [0, 0, 1]])
+    rays = pinhole_rays(K, 64, 48)
+    point = np.array([0.013, -0.019, 0.5])  # at pixel (33.9, 19.9)
+    px, _ = cv2.projectPoints(point.reshape(1, 1, 3), np.zeros(3), np.zeros(3), K, np.zeros(5))
+    u, v = px.reshape(2)
+    ray = point[:2] / point[2]
+    col = np.argmin(np.abs(rays[0, :, 0] - ray[0]))
+    row = np.argmin(np.abs(rays[:, 0, 1] - ray[1]))
+    assert (col, row) == (round(u), round(v))

@@ -76,7 +76,8 @@ class AnomalyDetector(Node):
             return
         f = cap.get(self.config.sensor)
         if f is None or f.color is None or f.depth is None or f.calibration is None or cap.steering or cap.laser_cross \
-                or cap.calibration:  # a rolled view's pose error is not its neighbours': it would blur their mosaic
+                or cap.calibration or cap.survey:  # a rolled view's pose error is not its neighbours': it would blur
+            # their mosaic (and a survey view looks at the floor)
             return
         rgb, depth, K = f.color_array(), f.depth_array(), f.K()
         finders = cap.get(self.config.finders)

@@ -83,7 +83,7 @@ def coverage(run_dir: Path, sensor: str = "kinect", objects: list[str] | None = 
             K, D = cal.matrix(), np.array(cal.D or [0, 0, 0, 0, 0], float)
             v, u = np.nonzero(depth[::step_px, ::step_px] > 0)
             z = depth[::step_px, ::step_px][v, u].astype(np.float64)
-            px = np.stack([u * step_px + 0.5, v * step_px + 0.5], -1).reshape(-1, 1, 2).astype(np.float64)
+            px = np.stack([u * step_px, v * step_px], -1).reshape(-1, 1, 2).astype(np.float64)
             xy = cv2.undistortPoints(px, K, D).reshape(-1, 2)
             world = np.column_stack([xy * z[:, None], z]) @ T[:3, :3].T + T[:3, 3]
             for near in tree.query_ball_point(world, match_m, return_sorted=False):

@@ -62,8 +62,8 @@ def back_project(depth: np.ndarray, K: np.ndarray, step: int = 1) -> np.ndarray:
     d = depth[::step, ::step]
     v, u = np.nonzero(d > 0)
     z = d[v, u].astype(np.float64)
-    u = (u * step + 0.5 - K[0, 2]) / K[0, 0]
-    v = (v * step + 0.5 - K[1, 2]) / K[1, 1]
+    u = (u * step - K[0, 2]) / K[0, 0]  # pixel centres at integer coordinates (OpenCV's, as the renderer)
+    v = (v * step - K[1, 2]) / K[1, 1]
     return np.column_stack([u * z, v * z, z])
 
 

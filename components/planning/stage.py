@@ -95,6 +95,7 @@ class ViewChoice:
     laser_cross: bool = False  # the cross-line module on for the capture
     steering: bool = False  # a capture to steer by, not a view of the site (the detectors skip it)
     calibration: bool = False  # a view for the self-calibration (the anomaly detector skips it)
+    survey: bool = False  # a view of the site's control points (the detectors skip it)
 
 
 class StageConfig(NodeConfig):
@@ -197,7 +198,7 @@ class StagePlanner(Node):
             return ViewChoice(eye, look_at(eye, target), view.sensors, view.frame,
                               f"{base} ({standoff:.2f} m, yaw {yaw:+.0f}, pitch {pitch:+.0f})",
                               {**view.extra, "option": k}, free_roll=True, laser_cross=view.laser_cross,
-                              steering=view.steering, calibration=view.calibration)
+                              steering=view.steering, calibration=view.calibration, survey=view.survey)
         return None
 
     def avoid_unknown(self) -> bool:
@@ -239,7 +240,8 @@ class StagePlanner(Node):
             self.awaiting = "capture"
             self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=self.current.sensors,
                                                    laser_cross=self.current.laser_cross, steering=self.current.steering,
-                                                   calibration=self.current.calibration))
+                                                   calibration=self.current.calibration,
+                                                   survey=self.current.survey))
             return
         self.view_failed(self.current, msg)
         self._plan()
@@ -300,7 +302,7 @@ class StagePlanner(Node):
             self.awaiting = "capture"
             self.publish("capture", CaptureRequest(capture_id=self.goal_id, sensors=view.sensors,
                                                    laser_cross=view.laser_cross, steering=view.steering,
-                                                   calibration=view.calibration))
+                                                   calibration=view.calibration, survey=view.survey))
             return
         self.awaiting = "result"
         if view.joints is not None:

@@ -21,6 +21,12 @@ prior a calibrated robot's data sheet states). Sightings then farther than ``out
 units from their screw are dropped and the problem solved once more. What no sighting can tell
 (the whole site moved alike: the track's placement, most of the base) the prior keeps at zero.
 
+Surveyed control points (the site's targets on the floor, ``components.survey``) fix what screws
+cannot: a target's sighting at believed ``p`` really is at its surveyed centre ``C``, so it adds
+``|W (p + [I, -[p]x] J_i theta - C)|^2`` with no unknown point, whitened by the sighting's
+error (``control_across_mm`` across the ray: a saddle point found to a tenth of a pixel;
+``along_mm`` along it) and the survey's own (``sigma_mm`` of each point, isotropic).
+
 Whether the estimate is applied is decided on screws it was not fitted to (``folds``-fold, by
 screw): each fold's screws are left out, the errors estimated from the others, and the left-out
 screws' sightings judged by how well they then agree. Only when that held-out disagreement falls
@@ -54,6 +60,7 @@ class CalibrationConfig(BaseModel):
     folds: int = Field(5, ge=0, description="held-out check: screws left out per fold (0: applied unchecked)")
     min_held_out_gain: float = Field(0.1, ge=0, lt=1, description="applied only when the left-out screws' "
                                      "disagreement falls by this share")
+    control_across_mm: float = Field(0.2, gt=0, description="a control point's sighting error across its ray (1 sigma)")
 
 
 @dataclass
@@ -93,12 +100,34 @@ class _Sighting:
         return self.point + _point_jacobian(self.point) @ self.twist @ theta
 
 
+@dataclass(frozen=True)
+class Reference:
+    """A control point's sighting: capture, believed world position, surveyed centre, its 1 sigma (m)."""
+
+    capture: str
+    point: np.ndarray
+    surveyed: np.ndarray
+    sigma_m: float
+
+
+def _whitening(ray: np.ndarray, across_m: float, along_m: float, isotropic_m: float = 0.0) -> np.ndarray:
+    """W with W.T @ W the inverse covariance of a point's error: ``across_m`` across the unit
+    ``ray``, ``along_m`` along it, plus ``isotropic_m`` in every direction."""
+    along = np.outer(ray, ray)
+    if isotropic_m == 0:
+        return (np.eye(3) - along) / across_m + along / along_m
+    cov = (np.eye(3) - along) * across_m ** 2 + along * along_m ** 2 + np.eye(3) * isotropic_m ** 2
+    vals, vecs = np.linalg.eigh(cov)
+    return (vecs / np.sqrt(vals)).T
+
+
 def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndarray], joints: dict[str, list[float]],
                    spec: RobotSpec, config: CalibrationConfig = CalibrationConfig(),
-                   match_m: float = 0.01) -> Calibration | None:
+                   match_m: float = 0.01, references: list[Reference] = ()) -> Calibration | None:
     """``sightings``: (capture id, believed world position) of screw heads; ``screws``: the screws'
     believed positions (each sighting within ``match_m`` of one is of it); ``joints``: every
-    capture's joint readings. None when too few screws were seen from two captures."""
+    capture's joint readings; ``references``: control points' sightings. None when too few screws
+    were seen from two captures."""
     from components.arm.kinematics import Kinematics
 
     params = OriginParameters.of(spec, config.frame)
@@ -118,19 +147,25 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
         return None
     column = {j: i for i, j in enumerate(twice)}
     matched = [m for m in matched if m[2] in column]
-    cids = sorted({cid for cid, _, _ in matched})
+    references = [r for r in references if r.capture in joints]
+    cids = sorted({cid for cid, _, _ in matched} | {r.capture for r in references})
     twists = dict(zip(cids, params.twists([np.asarray(joints[c], float) for c in cids])))
     kin = Kinematics()
     eye = {c: kin.fk(np.asarray(joints[c], float), config.frame).translation for c in cids}
     obs = []
     for cid, p, j in matched:
         r = (p - eye[cid]) / np.linalg.norm(p - eye[cid])
-        along = np.outer(r, r)
-        W = (np.eye(3) - along) / (config.across_mm / 1000) + along / (config.along_mm / 1000)
+        W = _whitening(r, config.across_mm / 1000, config.along_mm / 1000)
         obs.append(_Sighting(cid, p, column[j], twists[cid], r, W))
+    refs = []
+    for ref in references:
+        r = (ref.point - eye[ref.capture]) / np.linalg.norm(ref.point - eye[ref.capture])
+        W = _whitening(r, config.control_across_mm / 1000, config.along_mm / 1000, ref.sigma_m)
+        refs.append((_Sighting(ref.capture, np.asarray(ref.point, float), -1, twists[ref.capture], r, W),
+                     np.asarray(ref.surveyed, float)))
     K, M = len(params.names), len(twice)
 
-    def solve(keep: np.ndarray) -> np.ndarray:
+    def solve(keep: np.ndarray, keep_refs: np.ndarray | None = None) -> np.ndarray:
         rows, rhs = [], []
         for o in (o for o, k in zip(obs, keep) if k):
             A = np.zeros((3, K + 3 * M))
@@ -138,6 +173,12 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
             A[:, K + 3 * o.screw: K + 3 * o.screw + 3] = -np.eye(3)
             rows.append(o.W @ A)
             rhs.append(o.W @ -o.point)
+        for (o, C), k in zip(refs, np.ones(len(refs), bool) if keep_refs is None else keep_refs):
+            if k:  # a known point: only the errors are unknown
+                A = np.zeros((3, K + 3 * M))
+                A[:, :K] = _point_jacobian(o.point) @ o.twist
+                rows.append(o.W @ A)
+                rhs.append(o.W @ (C - o.point))
         prior = np.zeros((K, K + 3 * M))
         prior[:, :K] = np.diag(1.0 / params.sigma)
         return np.linalg.lstsq(np.vstack(rows + [prior]), np.concatenate(rhs + [np.zeros(K)]), rcond=None)[0]
@@ -149,10 +190,13 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
         x = solve(keep)
     theta = x[:K]
     used = [o for o, k in zip(obs, keep) if k]
-    held_before, held_after = _held_out(obs, keep, solve, K, M, config.folds)
+    held_before, held_after = _held_out(obs, keep, solve, K, M, config.folds, refs)
     applied = held_before is None or held_after <= (1 - config.min_held_out_gain) * held_before
     report = RobotCalibration(
         frame=config.frame, screws=len({o.screw for o in used}), sightings=len(used), rejected=int((~keep).sum()),
+        control_points=len({tuple(C) for _, C in refs}),
+        control_point_error_mm=_reference_rms(refs, np.zeros(K)) if refs else None,
+        control_point_error_after_mm=_reference_rms(refs, theta) if refs else None,
         residual_before_mm=_across_rms(used, np.zeros(K)), residual_after_mm=_across_rms(used, theta),
         held_out_before_mm=held_before, held_out_after_mm=held_after, applied=applied)
     if applied:
@@ -171,9 +215,11 @@ def self_calibrate(sightings: list[tuple[str, np.ndarray]], screws: list[np.ndar
 
 
 def _held_out(obs: list[_Sighting], keep: np.ndarray, solve, K: int, M: int,
-              folds: int) -> tuple[float | None, float | None]:
+              folds: int, refs=()) -> tuple[float | None, float | None]:
     """rms across-ray disagreement of each fold's screws, believed and with the errors estimated
-    from the other folds' screws alone (None when there are too few screws to fold)."""
+    from the other folds' screws alone (None when there are too few screws to fold); with two
+    control points or more, each one's sightings too, against its surveyed centre, with the errors
+    estimated from the others (every screw kept): that is the site-frame error screws cannot see."""
     if folds < 2 or M < 2 * folds:
         return None, None
     before, after = [], []
@@ -184,8 +230,24 @@ def _held_out(obs: list[_Sighting], keep: np.ndarray, solve, K: int, M: int,
         n = len(held)
         before.append((_across_rms(held, np.zeros(K)) ** 2, n))
         after.append((_across_rms(held, theta) ** 2, n))
+    points = sorted({tuple(C) for _, C in refs})
+    for P in points if len(points) >= 2 else []:
+        mine = np.array([tuple(C) == P for _, C in refs])
+        theta = solve(keep, ~mine)[:K]
+        held = [r for r, m in zip(refs, mine) if m]
+        before.append((_reference_rms(held, np.zeros(K)) ** 2, len(held)))
+        after.append((_reference_rms(held, theta) ** 2, len(held)))
     rms = lambda parts: float(np.sqrt(sum(v * n for v, n in parts) / max(sum(n for _, n in parts), 1)))  # noqa: E731
     return rms(before), rms(after)
+
+
+def _reference_rms(refs, theta: np.ndarray) -> float:
+    """rms across-ray distance of control points' sightings from their surveyed centres (mm)."""
+    d2 = []
+    for o, C in refs:
+        e = o.moved(theta) - C
+        d2.append(float(np.sum((e - (e @ o.ray) * o.ray) ** 2)))
+    return float(np.sqrt(np.mean(d2)) * 1e3) if d2 else 0.0
 
 
 def _across_rms(obs: list[_Sighting], theta: np.ndarray) -> float:

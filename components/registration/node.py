@@ -31,7 +31,7 @@ from pydantic import Field
 
 from components.geometry.measure import GeometryConfig, flatness_cloud, measure
 from components.mapping.integrate import Camera, world_points
-from components.registration.calibration import AlongSurface, CalibrationConfig, self_calibrate
+from components.registration.calibration import AlongSurface, CalibrationConfig, Reference, self_calibrate
 from components.registration.cicp import CICPConfig, cicp, surfels_of, thinned
 from components.registration.defects import DefectConfig, DefectMapper
 from components.registration.icp import pose_error, transform_points
@@ -44,7 +44,7 @@ from schemas.header import Header
 from schemas.inspection import AnomalyDetections, GeometryReport, ScrewDetections, ScrewFrame
 from schemas.map import voxel_cloud
 from schemas.planning import Patch, StageCommand, StageStatus, SurfacePatches
-from schemas.registration import DefectMap, RegistrationReport, SiteRegistration
+from schemas.registration import ControlPointFrame, DefectMap, RegistrationReport, SiteRegistration
 from schemas.sensors import PointCloud
 
 
@@ -78,9 +78,9 @@ class Registrar(Node):
 
     inputs = {"capture": Capture, "stage": StageCommand, "screws": ScrewDetections, "checked_screws": ScrewDetections,
               "screw_frames": ScrewFrame, "anomalies": AnomalyDetections, "geometry": GeometryReport,
-              "flatness": PointCloud, "patches": SurfacePatches}
+              "flatness": PointCloud, "patches": SurfacePatches, "control_points": ControlPointFrame}
     optional_inputs = frozenset({"screws", "checked_screws", "screw_frames", "anomalies", "geometry", "flatness",
-                                 "patches"})
+                                 "patches", "control_points"})
     bundle_sensors = {"capture": frozenset({"kinect", "d415"})}
     outputs = {"registration": RegistrationReport, "defects": DefectMap, "anomalies": AnomalyDetections,
                "geometry": GeometryReport, "flatness": PointCloud, "model": PointCloud, "site": PointCloud,
@@ -96,6 +96,7 @@ class Registrar(Node):
         self.cameras: dict[str, Camera] = {}
         self.screws: dict[str, ScrewDetections] = {}
         self.screw_frames: list[ScrewFrame] = []
+        self.control_frames: list[ControlPointFrame] = []
         self.anomalies: AnomalyDetections | None = None
         self.geometry: GeometryReport | None = None
         self.flatness: PointCloud | None = None
@@ -119,6 +120,8 @@ class Registrar(Node):
             self.site_chunks.append(thinned(self._lift(f), c.site_m))
         if self.dense_on and not self.finished and (f := cap.get(c.dense_sensor)) is not None and f.depth is not None:
             self.joints[cap.capture_id] = list(cap.joints)
+            if cap.survey:  # the floor's control points: for the self-calibration only, not the local model
+                return
             if cap.calibration:
                 self.rolled.add(cap.capture_id)
             pts = self._lift(f)
@@ -135,6 +138,9 @@ class Registrar(Node):
 
     def on_screw_frames(self, msg: ScrewFrame) -> None:
         self.screw_frames.append(msg)
+
+    def on_control_points(self, msg: ControlPointFrame) -> None:
+        self.control_frames.append(msg)
 
     def on_anomalies(self, msg: AnomalyDetections) -> None:
         self.anomalies = msg
@@ -228,12 +234,19 @@ class Registrar(Node):
         which = "checked_screws" if "checked_screws" in self.screws else "screws"
         sightings = [(f.capture_id, np.array(s.position_m)) for f in self.screw_frames for s in f.sightings
                      if s.position_m is not None]
+        stated = {cp.id: cp for cp in (self.mission.site.control_points if self.mission.site is not None else [])}
+        references = [Reference(f.capture_id, np.array(s.position_m), np.array(stated[s.control_point].position_m),
+                                stated[s.control_point].sigma_mm / 1000)
+                      for f in self.control_frames for s in f.sightings if s.control_point in stated]
         cal = self_calibrate(sightings, [np.array(s.position_m) for s in self.screws[which].accepted], self.joints,
-                             self.mission.robot, self.config.calibration, self.config.defects.match_m)
+                             self.mission.robot, self.config.calibration, self.config.defects.match_m, references)
         if cal is None:
             self.log("no self-calibration: too few screws seen from two captures", "warning")
             return None
         r = cal.report
+        if r.control_points:
+            self.log(f"self-calibration tied to {r.control_points} control points ({len(references)} sightings): "
+                     f"their error {r.control_point_error_mm:.2f} -> {r.control_point_error_after_mm:.2f} mm")
         self.log(f"self-calibration from {r.screws} screws ({r.sightings} sightings, {r.rejected} dropped): their "
                  f"disagreement {r.residual_before_mm:.2f} -> {r.residual_after_mm:.2f} mm, the frames moved "
                  f"{r.correction_median_mm:.2f} mm (max {r.correction_max_mm:.2f})"

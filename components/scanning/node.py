@@ -15,6 +15,8 @@ view, in a corner) get views aimed at them past what the map says is in the way,
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 from pydantic import Field
 
@@ -26,6 +28,7 @@ from components.planning.stage import StageConfig, StagePlanner, ViewChoice
 from components.planning.tour import order
 from components.scanning.gaps import PatchCoverage, plan_gap_views, tile_gaps
 from components.scanning.viewpoints import covered_fraction, footprint, viewpoints
+from components.survey.views import survey_poses
 from schemas.map import MapInfo
 from schemas.planning import SurfacePatches, View, ViewPlan
 from schemas.robot import MoveResult
@@ -73,6 +76,9 @@ class Scanner(StagePlanner):
                                                    "its axis by these angles: the same screws from other postures, "
                                                    "for the registrar's self-calibration ([]: none)")
         calibration_tiles: int = Field(2, ge=1, description="... that many tiles per patch, spread along it")
+        survey_views: list[tuple[float, float, float, float]] = Field(
+            [], description="before the tiles, every control point of the site looked at from each of these "
+            "(along x, towards the track, up: m; roll: deg): the self-calibration's tie to the site frame")
 
     inputs = {**StagePlanner.inputs, "patches": SurfacePatches, "dense": PointCloud, "fine_info": MapInfo,
               "fine_updates": PointCloud}
@@ -142,7 +148,7 @@ class Scanner(StagePlanner):
         seq, length, greedy = order(np.array([v.position for v in views]).reshape(-1, 3), start)
         self.lengths = (length, greedy)
         again = self._calibration_tiles(views)
-        self.plan = []
+        self.plan = self._survey_views()
         for k in seq:
             v = views[k]
             label = f"patch {v.patch} r{v.row}c{v.col}"
@@ -158,6 +164,18 @@ class Scanner(StagePlanner):
         self.record = [self._view(i, v, "planned") for i, v in enumerate(self.plan)]
         self._publish_plan()
         return None
+
+    def _survey_views(self) -> list[ViewChoice]:
+        """Each control point (the mission's site) from ``survey_views``: the camera above it, offset
+        along x and towards the track, looking at its centre, rolled about its axis."""
+        c = self.config
+        if not c.survey_views:
+            return []
+        site = self.mission.site
+        points = site.control_points if site is not None else []
+        return [ViewChoice(eye, R, list(c.sensors), c.frame, label,
+                           {"patch": None, "backoff": 0, "index": i, "survey": True}, survey=True)
+                for i, (label, eye, R) in enumerate(survey_poses(points, c.survey_views))]
 
     def _calibration_tiles(self, views) -> set[int]:
         """The tiles seen again rolled: per patch ``calibration_tiles`` of its middle row, spread
@@ -294,7 +312,7 @@ class Scanner(StagePlanner):
         None: skipped, with its reason in the plan."""
         c = self.config
         seed = np.array(self.last_joints) if self.last_joints else None
-        fixed = view.extra.get("gap") or view.extra.get("calibration")  # taken as planned or not at all
+        fixed = view.extra.get("gap") or view.extra.get("calibration") or view.extra.get("survey")  # as planned or not at all
         options = [(view.position, view.rotation, "")] if fixed else self._alternatives(view)
         for position, rotation, note in options:
             q = self.reach.solve(c.frame, position, rotation, seed=seed, free_roll=view.free_roll)
@@ -302,7 +320,11 @@ class Scanner(StagePlanner):
                 if note:
                     self._mark(view, "planned", note)
                 return ViewChoice(position, rotation, view.sensors, view.frame, view.label,
-                                  {**view.extra, "backoff": c.backoff_tries}, joints=q, calibration=view.calibration)
+                                  {**view.extra, "backoff": c.backoff_tries}, joints=q, calibration=view.calibration,
+                                  survey=view.survey)
+        if view.survey:
+            self._mark(view, "skipped", "no collision-free IK solution")
+            return None
         aimed = self._aim_at_tile(view)
         self._mark(view, "skipped", "no collision-free IK solution: square, backed off, tilted or turned"
                    + (f"; its parts aimed at by {aimed} views" if aimed else ""))
@@ -323,8 +345,8 @@ class Scanner(StagePlanner):
         why = f"{result.status}: {result.detail[:80]}"
         if result.failed_at == "path" and not view.extra.get("retried"):
             self._mark(view, "planned", f"retried after the others ({why})")
-            self.plan.append(ViewChoice(view.position, view.rotation, view.sensors, view.frame, view.label,
-                                        {**view.extra, "retried": True}, view.free_roll))
+            # as it was planned (a rolled calibration view or a survey view stays one), its joints left to IK again
+            self.plan.append(replace(view, extra={**view.extra, "retried": True}, joints=None))
         else:
             self._mark(view, "skipped", why)
         self._publish_plan()

@@ -7,12 +7,12 @@ meshes and textures, and the ground truth a perfect inspector would write.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import cv2
 
-from components.scene import layout, mesh, texture, truth
+from components.scene import layout, mesh, targets, texture, truth
 from components.scene.surfaces import Face, mockup_faces
 from schemas.inspection import InspectionReport
 from schemas.scene import SceneSpec
@@ -32,6 +32,7 @@ class Scene:
     textures: dict[str, texture.FaceTexture]
     meshes: mesh.SceneMesh
     ground_truth: InspectionReport
+    targets: list[targets.Target] = field(default_factory=list)  # the control points' survey targets
 
     def face(self, face_id: str) -> Face:
         return next(f for f in self.faces if f.id == face_id)
@@ -75,11 +76,12 @@ class SceneGenerator:
         stains, cracks = layout.place_anomalies(self.spec, faces, screws)
         distractors = layout.place_distractors(self.spec, faces, screws, stains, cracks)
         obstacles = layout.place_obstacles(self.spec, faces)
+        survey = targets.place_targets(self.spec)
         textures = self.paint(faces, screws, stains, cracks, distractors)
-        meshes, surface_meshes, screw_meshes = self.build_meshes(faces, screws, obstacles, textures)
+        meshes, surface_meshes, screw_meshes = self.build_meshes(faces, screws, obstacles, textures, survey)
         gt = truth.ground_truth(faces, surface_meshes, textures, screws, screw_meshes,
                                 self.spec.flatness_threshold_mm / 1000, self.spec.seed)
-        return Scene(self.spec, faces, screws, stains, cracks, distractors, obstacles, textures, meshes, gt)
+        return Scene(self.spec, faces, screws, stains, cracks, distractors, obstacles, textures, meshes, gt, survey)
 
     # --- steps --------------------------------------------------------------------------------
     def build_faces(self) -> list[Face]:
@@ -94,7 +96,7 @@ class SceneGenerator:
                                          distractors)
                 for f in faces}
 
-    def build_meshes(self, faces, screws, obstacles, textures):
+    def build_meshes(self, faces, screws, obstacles, textures, survey=()):
         mk, room = self.spec.mockup, self.spec.room
         sm = mesh.SceneMesh()
         for f in faces:
@@ -120,6 +122,10 @@ class SceneGenerator:
         sm.objects.append(mesh.box_mesh("room_walls", "room", (ox + sx / 2, oy + sy / 2, sz / 2), (sx, sy, sz),
                                         kind="room", inward=True))
         sm.objects.extend(mesh.obstacle_mesh(b) for b in obstacles)
+        for target in survey:
+            obj, material = targets.target_mesh(target)
+            sm.objects.append(obj)
+            sm.materials[material.name] = material
         return sm, surface_meshes, screw_meshes
 
 
@@ -131,8 +137,11 @@ _CACHE: dict[str, Scene] = {}
 
 
 def scene_for_mission(mission) -> Scene:
-    """The mission's scene (its ``scene:`` section, seeded by it or by the mission seed), once per process."""
+    """The mission's scene (its ``scene:`` section, seeded by it or by the mission seed), once per
+    process; the site's control points are laid where the survey says (give or take its error)."""
     spec = mission.scene or SceneSpec()
+    if mission.site is not None and mission.site.control_points and not spec.control_points:
+        spec = spec.model_copy(update={"control_points": list(mission.site.control_points)})
     key = spec.model_dump_json() + f"|{mission.seed}"
     if key not in _CACHE:
         _CACHE[key] = generate(spec, mission.seed)

@@ -51,8 +51,10 @@ class ScrewDetector(Node):
 
     def on_capture(self, cap: Capture) -> None:
         f = cap.get(self.config.sensor)
-        if f is None or f.color is None or f.depth is None or f.calibration is None or cap.steering or cap.laser_cross:
-            return  # (the highlight's frames, the laser's red cross over the wall or not, are not views of it)
+        if f is None or f.color is None or f.depth is None or f.calibration is None or cap.steering or cap.laser_cross \
+                or cap.survey:
+            return  # (the highlight's frames, the laser's red cross over the wall or not, and the survey's floor
+            # views are not views of it)
         rgb, depth = f.color_array(), f.depth_array()
         valid = depth[depth > 0]
         if not len(valid) or float(np.median(valid)) > self.config.max_range_m:

@@ -44,9 +44,13 @@ class CameraModel:
     distortion: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
 
     def K(self) -> np.ndarray:
+        """The principal point at the image's centre in OpenCV's pixel convention (pixel (col, row)'s
+        centre at coordinates (col, row), so the centre is at ((w - 1) / 2, (h - 1) / 2)): the one a
+        calibration states K in and every OpenCV call (Hough, cornerSubPix, undistortPoints) reads
+        pixels by."""
         fx = self.width / 2 / np.tan(np.radians(self.hfov_deg) / 2)
         fy = self.height / 2 / np.tan(np.radians(self.vfov_deg) / 2)
-        return np.array([[fx, 0, self.width / 2], [0, fy, self.height / 2], [0, 0, 1.0]])
+        return np.array([[fx, 0, (self.width - 1) / 2], [0, fy, (self.height - 1) / 2], [0, 0, 1.0]])
 
     def scaled(self, factor: float) -> "CameraModel":
         return CameraModel(self.name, self.frame, int(round(self.width * factor)), int(round(self.height * factor)),
@@ -61,8 +65,11 @@ D415 = CameraModel("d415", "d415_optical", 1280, 720, 69.4, 42.5, 0.3, 10.0, col
 
 def pixel_rays(K: np.ndarray, D, width: int, height: int) -> np.ndarray:
     """(h, w, 3) camera-frame ray of every pixel centre through a lens (K, D): z = 1, so a ray's
-    hit distance is the pixel's z-depth."""
-    u, v = np.meshgrid(np.arange(width) + 0.5, np.arange(height) + 0.5)
+    hit distance is the pixel's z-depth. Pixel (col, row)'s centre is at image coordinates (col,
+    row), OpenCV's convention (``CameraModel.K``). (The sim once cast through col + 0.5 with the
+    detectors reading OpenCV's: every feature they lifted was half a pixel, 0.4 mm on the wall at
+    the close scan's standoff, off.)"""
+    u, v = np.meshgrid(np.arange(width, dtype=float), np.arange(height, dtype=float))
     pts = np.stack([u, v], axis=-1).reshape(-1, 1, 2).astype(np.float64)
     D = np.asarray(D, float)
     if np.any(D):

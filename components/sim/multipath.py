@@ -79,7 +79,8 @@ def multipath_bias(points: np.ndarray, normals: np.ndarray, depth: np.ndarray, v
     q_cam = (q - camera_origin) @ np.asarray(camera_rotation, float)
     z = q_cam[..., 2]
     uv = q_cam[..., :2] / np.maximum(z, 1e-9)[..., None] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-    lit = hit & (z > 0.05) & (uv[..., 0] >= 0) & (uv[..., 0] < w) & (uv[..., 1] >= 0) & (uv[..., 1] < h)
+    lit = hit & (z > 0.05) & (uv[..., 0] >= -0.5) & (uv[..., 0] < w - 0.5) & (uv[..., 1] >= -0.5) & \
+        (uv[..., 1] < h - 0.5)  # the image's extent: its pixel centres run 0..w-1
     albedo = caster.albedo_of_objects()[r["object"].reshape(len(idx), N_DIRECTIONS)]
     m = np.where(lit, albedo * (cos_q / d_q ** 2) / (cos_p / d_p ** 2)[:, None], 0.0) / N_DIRECTIONS
     excess = np.where(lit, d_q + t - d_p[:, None], 0.0)

@@ -183,7 +183,8 @@ class Sim(Node):
                 parts.append(self._capture_camera(msg.capture_id, sensor, real, believed, stamp, msg.laser_cross))
         self.publish("captures", CaptureInfo(header=Header(stamp_ns=stamp), capture_id=msg.capture_id, sensors=parts,
                                              joints=q_read.tolist(), laser_cross=msg.laser_cross,
-                                             steering=msg.steering, calibration=msg.calibration))
+                                             steering=msg.steering, calibration=msg.calibration,
+                                             survey=msg.survey))
 
     def _ref(self, output: str, seq: int) -> PartRef:
         return PartRef(topic=f"{self.name}/{output}", seq=seq)

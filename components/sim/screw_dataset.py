@@ -59,7 +59,10 @@ def _project(unit: CameraUnit, R: np.ndarray, t: np.ndarray, points: np.ndarray)
     pc = (np.asarray(points, float) - t) @ R
     z = pc[:, 2]
     px, _ = cv2.projectPoints(pc.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), unit.true_K, unit.true_D)
-    return px.reshape(-1, 2), z
+    # + 0.5: the shipped weights were trained on crops centred this way (from before the sim's pixel
+    # convention was made OpenCV's, ``cameras.pixel_rays``); the data stays as they saw it until the
+    # CNN is trained again
+    return px.reshape(-1, 2) + 0.5, z
 
 
 def _visible(px: np.ndarray, z: np.ndarray, names: np.ndarray, wanted: list[str], shape) -> np.ndarray:

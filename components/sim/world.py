@@ -49,8 +49,8 @@ class SimWorld:
         self.scene_bodies: dict[int, str] = {}
         if scene is not None:
             for obj in scene.objects:
-                if obj.kind == "screw":
-                    continue  # millimetre heads do not matter to the arm's collisions
+                if obj.kind in ("screw", "target"):
+                    continue  # millimetre heads and paper targets do not matter to the arm's collisions
                 self._add_static(obj.name, obj.vertices, obj.triangles)
         self.reset(q0)
 

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import Field
 
 from components.arm.kinematics import quat_xyzw
+from components.survey.views import survey_poses
 from runtime.node import Node, NodeConfig
 from schemas.planning import Stage, StageCommand, StageStatus
 from schemas.robot import CaptureInfo, CaptureRequest, MoveGoal, MoveResult
@@ -38,6 +39,9 @@ class Sweep(Node):
         rows_span_m: tuple[float, float] | None = Field(None, description="the rows' centres from this height on "
                                                           "the face to that (default: rows evenly over the face)")
         stage: Stage = Field("scan", description="the sequencer's stage it is (close_scan: the anomalies' pass)")
+        survey_views: list[tuple[float, float, float, float]] = Field(
+            [], description="after the overview, every control point of the site looked at from each of these "
+            "(along x, towards the track, up: m; roll: deg; components.survey.views)")
 
     inputs = {"result": MoveResult, "captures": CaptureInfo, "stage": StageCommand}
     optional_inputs = frozenset({"stage"})  # wired: a sequencer's stage (config.stage), with its status at the end
@@ -62,6 +66,9 @@ class Sweep(Node):
         if self.config.overview:
             pos, rot = look_at_face(a, a.length_m / 2, a.height_m / 2, self.config.overview_standoff_m)
             views.append({"id": "overview", "frame": "kinect_optical", "pos": pos, "rot": rot, "sensors": ["kinect"]})
+        for k, (label, pos, rot) in enumerate(survey_poses(self.mission.site.control_points, self.config.survey_views)):
+            views.append({"id": f"survey_{k:02d}", "frame": "d415_optical", "pos": pos, "rot": rot,
+                          "sensors": ["d415"], "survey": True})
         for face in faces:
             cols = max(1, int(round(face.length_m * self.config.columns_per_metre)))
             for j in range(self.config.rows):
@@ -113,7 +120,7 @@ class Sweep(Node):
             self.failed.append(f"{msg.goal_id} ({msg.status})")
             return self._next()
         v = self.views[self.index]
-        self.publish("capture", CaptureRequest(capture_id=v["id"], sensors=v["sensors"]))
+        self.publish("capture", CaptureRequest(capture_id=v["id"], sensors=v["sensors"], survey=v.get("survey", False)))
 
     def on_captures(self, msg: CaptureInfo) -> None:
         if self.index < len(self.views) and msg.capture_id == self.views[self.index]["id"]:
