@@ -47,9 +47,10 @@ class SurveyFinder(Node):
         K, D, pose = f.K(), f.distortion(), f.pose
         gray = None
         found, looked = [], 0
+        cam = np.linalg.inv(pose)
+        depth = f.depth_array()
         for cp in self.points:
             centre = np.array(cp.position_m, float)
-            cam = np.linalg.inv(pose)
             p_cam = cam[:3, :3] @ centre + cam[:3, 3]
             if not 0.1 < p_cam[2] < self.config.max_range_m:
                 continue
@@ -57,7 +58,7 @@ class SurveyFinder(Node):
             if pixel is None:
                 continue
             radius_px = float(K[0, 0]) * cp.radius_mm / 1000 / float(np.linalg.norm(p_cam))
-            if self._hidden(f.depth_array(), pixel, p_cam[2]):
+            if self._hidden(depth, pixel, p_cam[2]):
                 continue
             looked += 1
             if gray is None:
@@ -65,7 +66,7 @@ class SurveyFinder(Node):
             hit = find(gray, pixel, radius_px, self.config.finder)
             if hit is None:
                 continue
-            q = camera_point(hit[0], f.depth_array(), K, D, radius_px, self.config.finder.plane_ring)
+            q = camera_point(hit[0], depth, K, D, radius_px, self.config.finder.plane_ring)
             if q is None:
                 continue
             world = pose[:3, :3] @ q + pose[:3, 3]
