@@ -7,7 +7,8 @@
 # on the close scan (discoloration, cracks, volumetric defects; Dempster-Shafer fusion);
 # screws (Hough + CNN on every D415 frame of both scans) and their laser check. Last the registrar
 # (frames onto the local model by ICP, the local model onto the stage-1 site model by CICP, the
-# world-locked defect map) and the laser highlight of every defect. `qam run` writes report.json /
+# world-locked defect map, its self-calibration tied to two surveyed control points on the floor
+# that the scanner looks at first) and the laser highlight of every defect. `qam run` writes report.json /
 # report.html; `qam evaluate recordings/latest` compares everything with the truth. Coverage alone:
 #   python -m components.evaluate.coverage recordings/latest
 #   python -m components.evaluate.anomalies recordings/latest
@@ -23,6 +24,9 @@ site:
   bounds: {min_m: [-1.0, -1.5, 0.0], max_m: [6.8, 3.3, 2.9]}
   track: {length_m: 5.8}
   clear: [{min_m: [-0.6, -0.7, 0.0], max_m: [6.4, 0.7, 2.6]}]   # the track's corridor, checked empty
+  control_points:             # surveyed targets on the floor before the mockup (printed centres, 0.5 mm up)
+    - {id: cp_a, position_m: [3.05, 1.15, 0.0005], sigma_mm: 0.1}
+    - {id: cp_b, position_m: [3.25, 0.95, 0.0005], sigma_mm: 0.1}
 defs:
   target: &target {min_m: [1.9, 0.7, 0.0], max_m: [3.8, 1.8, 2.1]}   # stage 2 volume: around the mockup
 nodes:
@@ -64,7 +68,8 @@ nodes:
     inputs: {stage: sequencer/stage, map_info: mapper/fine_info, map_updates: mapper/fine_updates}
   - name: scanner
     component: components.scanning.node:Scanner
-    config: {speed_scale: 1.0}
+    # the control points, each seen from three postures before the tiles: (dx, dy, height m, yaw deg)
+    config: {speed_scale: 1.0, survey_views: [[0.0, 0.15, 0.45, 0.0], [0.12, 0.2, 0.5, 90.0], [-0.1, 0.1, 0.55, -90.0]]}
     inputs: {stage: sequencer/stage, patches: segmenter/patches, dense: mapper/dense, result: arm/result,
              captures: sim/captures,
              map_info: mapper/info, map_updates: mapper/updates, map_stats: mapper/stats,
@@ -73,6 +78,9 @@ nodes:
     component: components.geometry.node:GeometryDetector
     config: {threshold_mm: 10.0, expected_angle_deg: 90.0}
     inputs: {stage: sequencer/stage, patches: segmenter/patches, dense: mapper/dense}
+  - name: survey
+    component: components.survey.node:SurveyFinder
+    inputs: {capture: sim/captures}
   - name: screws
     component: components.screws.node:ScrewDetector
     inputs: {capture: sim/captures}
@@ -94,7 +102,7 @@ nodes:
     component: components.registration.node:Registrar
     inputs: {capture: sim/captures, stage: sequencer/stage, screws: screws/screws, checked_screws: screw_check/screws,
              screw_frames: screws/frame, anomalies: anomalies/anomalies, geometry: geometry/report,
-             flatness: geometry/flatness, patches: segmenter/patches}
+             flatness: geometry/flatness, patches: segmenter/patches, control_points: survey/sightings}
   - name: highlight
     component: components.highlight.node:Highlighter
     config: {speed_scale: 1.0}

@@ -150,6 +150,7 @@ class ScrewSighting(_Strict):
     radius_px: float = Field(ge=0)
     probability: float = Field(ge=0, le=1, description="the CNN's screw probability")
     position_m: Vec3 | None = Field(None, description="through the depth and the believed pose; None: no depth")
+    camera_m: Vec3 | None = Field(None, description="the camera's believed centre when it saw the candidate")
 
 
 class _FrameView(Message):
@@ -178,6 +179,8 @@ class ScrewDetection(_Strict):
     probability: float = Field(ge=0, le=1, description="mean CNN probability over its sightings")
     sightings: int = Field(ge=1)
     accepted: bool = Field(description="probability at or above the detector's threshold")
+    seen_from: Vec3 | None = Field(None, description="unit mean direction from the screw to the cameras that saw it: "
+                                   "which way the board it is on faces, near an inside corner too")
     state: Literal["unknown", "ok", "loose", "recessed"] = "unknown"
     protrusion_mm: float | None = Field(None, description="head above (+) or below (-) the board, from the lasers")
     laser_head_m: Vec3 | None = Field(None, description="where the finder's beam met the head (the check's reading)")

@@ -186,6 +186,47 @@ def test_sightings_of_one_screw_merge_and_a_mark_seen_mostly_as_not_a_screw_is_d
     assert [x.id for x in d] == ["screw_det_000", "screw_det_001", "screw_det_002", "screw_det_003"]
 
 
+def test_a_screw_by_an_inside_corner_is_measured_against_the_wall_its_cameras_faced():
+    """The fine map's planes stand up to 15 mm off the real walls, so a screw 15 mm from an inside
+    corner is about as near both (seeds 7 and 11: ok screws on wall_b read along wall_a's normal,
+    grazing their own wall, came out loose). The wall is the near one facing the cameras that saw
+    the screw; without cameras, or with no near wall facing them, the nearest plane."""
+    from components.screws.checker import ScrewChecker
+    from components.screws.merge import ScrewMerger
+    from schemas.inspection import ScrewSighting
+    from schemas.planning import Patch
+
+    # both planes as the fine map put them on seed 7: wall_a 15 mm, wall_b 13 mm behind the real walls
+    wall_a = Patch(id=0, normal=(0.0, -1.0, 0.0), d=1.6107, centroid_m=(2.8, 1.61, 1.3), axis_u=(1.0, 0.0, 0.0),
+                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.8, 0.8), extent_v_m=(-1.3, 1.3), area_m2=4.2, points=0,
+                   vertical=True)
+    wall_b = Patch(id=2, normal=(-1.0, 0.0, 0.0), d=3.6125, centroid_m=(3.61, 1.1, 1.3), axis_u=(0.0, 1.0, 0.0),
+                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.49, 0.49), extent_v_m=(-1.3, 1.3), area_m2=2.5, points=0,
+                   vertical=True)
+    checker = ScrewChecker.__new__(ScrewChecker)  # the planner's geometry only: no bus
+    checker.config = ScrewChecker.Config()
+    checker.all_patches, checker.patches = [wall_a, wall_b], [wall_a, wall_b]
+    on_b = (3.5996, 1.5987, 1.83)  # 12 mm from wall_a's plane, 13 mm from wall_b's: nearer wall_a's
+
+    def seen(camera):
+        return ScrewSighting(capture_id="c", pixel=(0, 0), radius_px=3, probability=0.9, position_m=on_b,
+                             camera_m=camera)
+
+    def detection(*cameras):
+        merger = ScrewMerger()
+        merger.add([seen(c) for c in cameras])
+        return merger.detections()[0]
+
+    from_b = detection((3.2, 1.45, 1.8), (3.2, 1.3, 1.9))  # wall_b's close-scan tiles, ~40 cm off it
+    rays = [np.subtract(c, on_b) / np.linalg.norm(np.subtract(c, on_b)) for c in ((3.2, 1.45, 1.8), (3.2, 1.3, 1.9))]
+    assert np.allclose(from_b.seen_from, np.mean(rays, 0) / np.linalg.norm(np.mean(rays, 0)))
+    assert checker._wall_at(from_b).id == wall_b.id
+    assert checker._wall_at(detection((3.55, 1.2, 1.8))).id == wall_a.id  # seen from wall_a's side
+    assert checker._wall_at(detection(None)).id == wall_a.id  # no camera known: the nearest plane
+    checker.patches = [wall_a]  # wall_b not known: the one there is
+    assert checker._wall_at(from_b).id == wall_a.id
+
+
 def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the_corner():
     """Board readings go along the wall, but for a screw 14 mm from an inside corner one of them
     would land on the corner (seed 3's screw_22 and _23 read recessed so), and so for one whose

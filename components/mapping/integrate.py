@@ -70,7 +70,7 @@ def back_project(depth: np.ndarray, K: np.ndarray, step: int = 1) -> np.ndarray:
 def frustum_box(spec: GridSpec, T: np.ndarray, K: np.ndarray, width: int, height: int,
                 far_m: float) -> tuple[np.ndarray, np.ndarray]:
     """Voxel index box [lo, hi) around the camera's frustum, cut at ``far_m``."""
-    corners = np.array([[0, 0], [width, 0], [0, height], [width, height]], float)
+    corners = np.array([[0, 0], [width, 0], [0, height], [width, height]], float) - 0.5  # pixel edges
     rays = np.column_stack([(corners[:, 0] - K[0, 2]) / K[0, 0], (corners[:, 1] - K[1, 2]) / K[1, 1], np.ones(4)])
     pts = np.vstack([np.zeros(3), rays * far_m]) @ T[:3, :3].T + T[:3, 3]
     lo, _ = spec.ijk(pts.min(axis=0))
@@ -113,9 +113,12 @@ def measure(spec: GridSpec, camera: Camera, depth: np.ndarray, T_world_cam: np.n
                   + axes[2][None, None, :] * Rt[r, 2] for r in range(3))
     ok = cz > 1e-3
     inv = np.where(ok, 1.0 / np.where(ok, cz, 1.0), 0.0).astype(np.float32)
-    u = (cx * inv * np.float32(K[0, 0]) + np.float32(K[0, 2])).astype(np.int32)
-    v = (cy * inv * np.float32(K[1, 1]) + np.float32(K[1, 2])).astype(np.int32)
-    ok &= (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height) & (cx * inv > -1e6)
+    # pixel (col, row) spans [col - 0.5, col + 0.5) (OpenCV's convention, as K states): + 0.5 then
+    # truncation (the image coordinate is >= 0 where kept) is the pixel it lands in
+    uf = cx * inv * np.float32(K[0, 0]) + np.float32(K[0, 2] + 0.5)
+    vf = cy * inv * np.float32(K[1, 1]) + np.float32(K[1, 2] + 0.5)
+    ok &= (uf >= 0) & (uf < camera.width) & (vf >= 0) & (vf < camera.height)
+    u, v = uf.astype(np.int32), vf.astype(np.int32)
     idx = np.nonzero(ok)
     d = depth[v[idx], u[idx]]
     margin = np.float32(0.87 * res)  # the voxel's half diagonal: its surface could be anywhere in it

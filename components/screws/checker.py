@@ -58,6 +58,9 @@ class ScrewChecker(StagePlanner):
                                           "this (an inside corner) is taken up and down the wall instead; the "
                                           "segmenter's planes come from the fine map's 2 cm voxels and can stand "
                                           "that far off the real wall (seed 7's wall_b: 15 mm)")
+        wall_pick_m: float = Field(0.04, gt=0, description="a patch whose plane passes this near a screw may "
+                                   "be its wall (the one facing the screw's cameras is); the fine map's "
+                                   "planes stand up to 15 mm off")
         loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
         recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
         max_views: int = Field(600, ge=1)
@@ -98,10 +101,21 @@ class ScrewChecker(StagePlanner):
             self.patches = Patch.of_site(self.mission.site)
         return self.patches
 
-    def _wall_at(self, p: np.ndarray) -> Patch | None:
-        """The known patch whose plane is nearest."""
+    def _wall_at(self, screw: ScrewDetection) -> Patch | None:
+        """The known patch the screw is on: of those whose plane passes within ``wall_pick_m`` of it,
+        the one facing the cameras that saw it (``seen_from``), else the nearest plane. Near an
+        inside corner the nearest plane is a coin flip: the fine map's planes stand up to 15 mm off
+        the real walls, and a screw 15 mm from the corner is that near both (seeds 7 and 11's
+        screw_24 / _23 on wall_b were read along wall_a's normal, grazing their own wall: loose)."""
         walls = self._known_patches()
-        return min(walls, key=lambda pa: abs(float(np.dot(pa.normal, p) + pa.d))) if walls else None
+        if not walls:
+            return None
+        p = np.array(screw.position_m)
+        off = [abs(float(np.dot(pa.normal, p) + pa.d)) for pa in walls]
+        near = [pa for pa, o in zip(walls, off) if o <= self.config.wall_pick_m]
+        if screw.seen_from is None or not near:
+            return walls[int(np.argmin(off))]
+        return max(near, key=lambda pa: abs(float(np.dot(pa.normal, screw.seen_from))))
 
     def begin(self) -> ViewChoice | None:
         self._add(self.detections.accepted if self.detections else [])
@@ -121,8 +135,7 @@ class ScrewChecker(StagePlanner):
         self.lengths = (self.lengths[0] + length, self.lengths[1] + greedy)
         for k in seq:
             i = first + k
-            head = np.array(self.checked[i].position_m)
-            wall = self._wall_at(head)
+            wall = self._wall_at(self.checked[i])
             if wall is None:
                 self.log(f"{self.checked[i].id}: no wall to measure against", "warning")
                 continue
@@ -250,7 +263,7 @@ class ScrewChecker(StagePlanner):
         names = ["centre"] + [a for a in AROUND if (i, a) in self.readings]
         heads = [centre] + [self.readings[(i, a)] for a in names[1:]]
         s = self.checked[i]
-        wall = self._wall_at(np.array(s.position_m))
+        wall = self._wall_at(s)
         k, p = standing_out(heads, board, np.array(wall.normal), self.config.head_apart_mm)
         self.checked[i] = s.model_copy(update={"protrusion_mm": p, "state": state(p, self.config.loose_mm,
                                                                                   self.config.recessed_mm),

@@ -59,5 +59,6 @@ class FrameDetector:
         points = lift(circles[keep, :2], depth, K, D, world_from_camera)
         return len(circles), [ScrewSighting(capture_id=capture_id, pixel=(float(circles[k, 0]), float(circles[k, 1])),
                                             radius_px=float(circles[k, 2]), probability=float(p[k]),
-                                            position_m=None if pt is None else tuple(float(v) for v in pt))
+                                            position_m=None if pt is None else tuple(float(v) for v in pt),
+                                            camera_m=tuple(float(v) for v in world_from_camera[:3, 3]))
                               for k, pt in zip(keep, points)]

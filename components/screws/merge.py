@@ -12,6 +12,16 @@ import numpy as np
 from schemas.inspection import ScrewDetection, ScrewSighting
 
 
+def seen_from(members: list[ScrewSighting]) -> tuple[float, float, float] | None:
+    """The unit mean direction from the sightings to their cameras (None: no camera known)."""
+    rays = [np.subtract(m.camera_m, m.position_m) for m in members if m.camera_m is not None]
+    rays = [r / np.linalg.norm(r) for r in rays if np.linalg.norm(r) > 0]
+    if not rays:
+        return None
+    mean = np.mean(rays, axis=0)
+    return tuple(float(v) for v in mean / np.linalg.norm(mean)) if np.linalg.norm(mean) > 0 else None
+
+
 class ScrewMerger:
     def __init__(self, merge_m: float = 0.015, threshold: float = 0.5):
         self.merge_m, self.threshold = merge_m, threshold
@@ -39,7 +49,7 @@ class ScrewMerger:
         for i, (ms, c) in enumerate(zip(self.members, self.centres)):
             pts = np.array([m.position_m for m in ms])
             prob = float(np.mean([m.probability for m in ms]))
-            out.append(ScrewDetection(id=f"screw_det_{i:03d}", position_m=tuple(float(v) for v in c),
+            out.append(ScrewDetection(id=f"screw_det_{i:03d}", position_m=tuple(float(v) for v in c), seen_from=seen_from(ms),
                                       position_std_mm=float(1e3 * np.sqrt(((pts - c) ** 2).sum(axis=1).mean())),
                                       probability=prob, sightings=len(ms), accepted=prob >= self.threshold))
         return out
