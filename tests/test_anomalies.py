@@ -519,8 +519,39 @@ def test_the_stereos_filled_holes_are_no_3d_evidence():
     r = AnomalyPipeline(PipelineConfig(), []).residual(stereo, fused, K)
     judged = np.isfinite(r)
     assert np.isnan(r[:, :145]).all() and judged.mean() > 0.5 and np.abs(r[judged]).max() < 2.0
+    assert np.abs(fused[:, :145] - wall[:, :145]).max() < 0.005  # the fill follows the bulge (one plane: 18 mm)
     with_fill = depth_residual(fused, K, ReliefConfig())
-    assert np.nanmax(np.abs(with_fill[:, 125:200])) > 2.0
+    assert np.nanmax(np.abs(with_fill[:, 125:200])) > 1.0  # but it is no measurement: its seam shows
+
+
+def test_a_hole_is_filled_from_the_surface_around_it_not_from_one_plane_through_the_frame():
+    """Seed 7's scan_0007: wall_b seen 35 deg askew, its near band closer than the D415's 0.3 m
+    minimum (a hole), another face beyond the wall's end filling the image's left. One plane
+    through the whole frame (and linear in z) put a screw in the hole 7 cm off its wall: a false
+    screw. The plane of inverse depth through the pixels around the hole puts it within a
+    millimetre; where no pixel near enough is valid, nothing is filled."""
+    from components.sensing.depth import fused_depth, local_plane_fill
+
+    K = np.array([[462.0, 0, 319.5], [0, 462.0, 179.5], [0, 0, 1]])
+    v, u = np.mgrid[0:360, 0:640]
+    x, y = (u - 319.5) / 462, (v - 179.5) / 462
+
+    def plane(normal, d):  # depth of the plane normal . X = d
+        return d / (normal[0] * x + normal[1] * y + normal[2])
+
+    a, b = np.radians(35), np.radians(50)
+    wall = plane((np.sin(a), 0, np.cos(a)), 0.36 * np.cos(a))
+    beyond = plane((-np.sin(b), 0, np.cos(b)), 0.9 * np.cos(b))
+    truth = np.where(u >= 200, wall, beyond)
+    stereo = truth + np.random.default_rng(3).normal(0, 0.0003, truth.shape)
+    stereo[:, 535:] = np.nan  # nearer than the minimum range
+    fused, _ = fused_depth(stereo, K, np.zeros(5), np.eye(4), None, max_depth_m=1.5)
+    assert np.abs(fused[:, 535:] - wall[:, 535:]).max() < 0.001
+    # only a corner of valid pixels: the windows that reach it fill, the far ones do not
+    valid = np.zeros((360, 640), bool)
+    valid[:20, :20] = True
+    filled = local_plane_fill(np.where(valid, 0.4, 0.0), valid, ~valid, radii=(16, 32))
+    assert np.allclose(filled[:25, :25][~valid[:25, :25]], 0.4) and not filled[100:, 100:].any()
 
 
 def test_finder_readings_off_by_their_chains_tilt_the_plane_correction_and_the_pipeline_lifts_by_the_stereo():

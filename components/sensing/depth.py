@@ -7,8 +7,8 @@ exact to half a millimetre along their beams but reach the D415's image only thr
 poses of both sensors (paper Sec. II-B, after Huber and Kanade 2011: lidar into stereo).
 ``fused_depth``: each finder's reading is projected into the image, the stereo there compared with
 it, and the differences (``correction``: a plane in the image through three or more, their median
-offset, or none) added to the stereo; holes are filled from the plane through the result (a wall
-is locally flat). Which correction places pixels best is measured (``evaluate.depth``, README:
+offset, or none) added to the stereo; holes are filled from the plane through the result around
+them (a wall is locally flat: ``local_plane_fill``). Which correction places pixels best is measured (``evaluate.depth``, README:
 on the recorded runs the finders' chains err more than the stereo at the close scan's standoff).
 Written here: no library does the finder-to-stereo correction.
 """
@@ -72,15 +72,75 @@ def fused_depth(depth: np.ndarray, K: np.ndarray, D: np.ndarray, world_from_came
         coef = np.array([np.median([d for *_, d in used]), 0.0, 0.0])
     else:
         coef = np.zeros(3)
-    vv, uu = np.mgrid[0:h, 0:w]
-    out = np.where(valid, out + coef[0] + coef[1] * uu + coef[2] * vv, 0.0)
+    if np.any(coef):
+        vv, uu = np.mgrid[0:h, 0:w]
+        out = np.where(valid, out + coef[0] + coef[1] * uu + coef[2] * vv, 0.0)
     holes = ~valid
     if holes.any() and valid.sum() > 100:
-        sub = np.flatnonzero(valid.ravel())[::17]
-        A = np.column_stack([np.ones(len(sub)), uu.ravel()[sub], vv.ravel()[sub]])
-        plane = np.linalg.lstsq(A, out.ravel()[sub], rcond=None)[0]
-        fill = plane[0] + plane[1] * uu + plane[2] * vv
         # stereo's holes (no depth), not the background it measured beyond the wall
         failed = holes & ~(np.isfinite(depth) & (depth > max_depth_m))
+        fill = local_plane_fill(out, valid, failed)
         out = np.where(failed & (fill > 0) & (fill <= max_depth_m), fill, out)
     return out, len(used)
+
+
+FILL_RADII_PX = (16, 32, 64, 128, 256)
+FILL_BLOCK_PX = 4
+
+
+def local_plane_fill(depth: np.ndarray, valid: np.ndarray, wanted: np.ndarray,
+                     radii: tuple[int, ...] = FILL_RADII_PX, min_share: float = 0.1,
+                     block: int = FILL_BLOCK_PX) -> np.ndarray:
+    """Depth at the ``wanted`` pixels from the plane through the ``valid`` ones around each: the
+    smallest window (radius in ``radii``) a tenth of which is valid, the plane fitted in inverse
+    depth (1/z is linear in the pixel for a plane seen by a pinhole, z is not: a linear z
+    extrapolated across the D415's 67 px left band of an oblique wall errs by millimetres) by
+    least squares over the window's sums. The sums are exact, taken per ``block`` x ``block``
+    cell and box-filtered over cells (a window is centred on the wanted pixel's cell): the whole
+    image for the price of a few small blurs. Local, not one plane through the whole image: a
+    frame holding two surfaces (a wall and, beyond its end, another face) put seed 7's screw
+    lifted in a hole 7 cm off its wall. 0 where no window has enough (or only collinear) valid
+    pixels. Written here: the plane fill is not in OpenCV (its inpainting interpolates the
+    image, not a surface)."""
+    h, w = depth.shape
+    out = np.zeros((h, w))
+    if not wanted.any():
+        return out
+    H, W = -(-h // block) * block, -(-w // block) * block
+
+    def cells(a: np.ndarray) -> np.ndarray:  # per-cell sums (the image padded with zeros)
+        if (H, W) != (h, w):
+            a = cv2.copyMakeBorder(a, 0, H - h, 0, W - w, cv2.BORDER_CONSTANT, value=0)
+        return cv2.resize(a, (W // block, H // block), interpolation=cv2.INTER_AREA) * block * block
+
+    u = np.arange(w, dtype=np.float64)[None, :] / 100.0  # scaled: the normal equations stay well conditioned
+    v = np.arange(h, dtype=np.float64)[:, None] / 100.0
+    m = valid.astype(np.float64)
+    inv = np.divide(1.0, depth, out=np.zeros((h, w)), where=valid)
+    mu, mv = m * u, m * v
+    moments = [cells(t) for t in (m, mu, mv, mu * u, mu * v, mv * v, inv, inv * u, inv * v)]
+    todo = cells(wanted.astype(np.float64)) > 0
+    coef = np.zeros(todo.shape + (3,))
+    for r in radii:
+        if not todo.any():
+            break
+        k = 2 * max(1, round(r / block)) + 1
+        sums = [cv2.boxFilter(t, cv2.CV_64F, (k, k), normalize=False, borderType=cv2.BORDER_CONSTANT) for t in moments]
+        pick = todo & (sums[0] >= max(3.0, min_share * (k * block) ** 2))
+        if not pick.any():
+            continue
+        S = [x[pick] for x in sums]
+        A = np.stack([np.stack([S[0], S[1], S[2]], -1), np.stack([S[1], S[3], S[4]], -1),
+                      np.stack([S[2], S[4], S[5]], -1)], -2)
+        b = np.stack([S[6], S[7], S[8]], -1)
+        ok = np.abs(np.linalg.det(A)) > 1e-9 * np.maximum(S[0], 1.0) ** 3  # not all on one line
+        found = np.zeros((len(b), 3))
+        found[ok] = np.linalg.solve(A[ok], b[ok][..., None])[..., 0]
+        rows, cols = np.nonzero(pick)
+        coef[rows[ok], cols[ok]] = found[ok]
+        todo[rows[ok], cols[ok]] = False
+    rows, cols = np.nonzero(wanted)
+    c = coef[rows // block, cols // block]
+    at = c[:, 0] + c[:, 1] * u[0, cols] + c[:, 2] * v[rows, 0]
+    out[rows, cols] = np.divide(1.0, at, out=np.zeros(len(at)), where=at > 0)
+    return out
