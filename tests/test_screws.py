@@ -186,26 +186,34 @@ def test_sightings_of_one_screw_merge_and_a_mark_seen_mostly_as_not_a_screw_is_d
     assert [x.id for x in d] == ["screw_det_000", "screw_det_001", "screw_det_002", "screw_det_003"]
 
 
+def corner_checker(wall_a_y: float, wall_b_x: float):
+    """A screw checker without a bus (its planner's geometry only) that knows the mockup's two walls
+    as patches, wall_a's plane at y = ``wall_a_y``, wall_b's at x = ``wall_b_x``."""
+    from components.screws.checker import ScrewChecker
+    from schemas.planning import Patch
+
+    wall_a = Patch(id=0, normal=(0.0, -1.0, 0.0), d=wall_a_y, centroid_m=(2.8, wall_a_y, 1.3), axis_u=(1.0, 0.0, 0.0),
+                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.8, 0.8), extent_v_m=(-1.3, 1.3), area_m2=4.2, points=0,
+                   vertical=True)
+    wall_b = Patch(id=1, normal=(-1.0, 0.0, 0.0), d=wall_b_x, centroid_m=(wall_b_x, 1.1, 1.3), axis_u=(0.0, 1.0, 0.0),
+                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.49, 0.49), extent_v_m=(-1.3, 1.3), area_m2=2.5, points=0,
+                   vertical=True)
+    checker = ScrewChecker.__new__(ScrewChecker)
+    checker.config = ScrewChecker.Config()
+    checker.all_patches, checker.patches = [wall_a, wall_b], [wall_a, wall_b]
+    return checker, wall_a, wall_b
+
+
 def test_a_screw_by_an_inside_corner_is_measured_against_the_wall_its_cameras_faced():
     """The fine map's planes stand up to 15 mm off the real walls, so a screw 15 mm from an inside
     corner is about as near both (seeds 7 and 11: ok screws on wall_b read along wall_a's normal,
     grazing their own wall, came out loose). The wall is the near one facing the cameras that saw
     the screw; without cameras, or with no near wall facing them, the nearest plane."""
-    from components.screws.checker import ScrewChecker
     from components.screws.merge import ScrewMerger
     from schemas.inspection import ScrewSighting
-    from schemas.planning import Patch
 
     # both planes as the fine map put them on seed 7: wall_a 15 mm, wall_b 13 mm behind the real walls
-    wall_a = Patch(id=0, normal=(0.0, -1.0, 0.0), d=1.6107, centroid_m=(2.8, 1.61, 1.3), axis_u=(1.0, 0.0, 0.0),
-                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.8, 0.8), extent_v_m=(-1.3, 1.3), area_m2=4.2, points=0,
-                   vertical=True)
-    wall_b = Patch(id=2, normal=(-1.0, 0.0, 0.0), d=3.6125, centroid_m=(3.61, 1.1, 1.3), axis_u=(0.0, 1.0, 0.0),
-                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.49, 0.49), extent_v_m=(-1.3, 1.3), area_m2=2.5, points=0,
-                   vertical=True)
-    checker = ScrewChecker.__new__(ScrewChecker)  # the planner's geometry only: no bus
-    checker.config = ScrewChecker.Config()
-    checker.all_patches, checker.patches = [wall_a, wall_b], [wall_a, wall_b]
+    checker, wall_a, wall_b = corner_checker(1.6107, 3.6125)
     on_b = (3.5996, 1.5987, 1.83)  # 12 mm from wall_a's plane, 13 mm from wall_b's: nearer wall_a's
 
     def seen(camera):
@@ -232,18 +240,9 @@ def test_a_screw_by_an_inside_corner_is_read_up_and_down_the_wall_not_across_the
     would land on the corner (seed 3's screw_22 and _23 read recessed so), and so for one whose
     reading comes within 3 cm of the other wall's patch: they go up and down the wall instead; the
     same screw mid-wall, or with no other surface known, reads along it."""
-    from components.screws.checker import ScrewChecker
     from schemas.planning import Patch
 
-    wall_a = Patch(id=0, normal=(0.0, -1.0, 0.0), d=1.594, centroid_m=(2.8, 1.594, 1.3), axis_u=(1.0, 0.0, 0.0),
-                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.8, 0.8), extent_v_m=(-1.3, 1.3), area_m2=4.2, points=0,
-                   vertical=True)
-    wall_b = Patch(id=1, normal=(-1.0, 0.0, 0.0), d=3.6, centroid_m=(3.6, 1.1, 1.3), axis_u=(0.0, 1.0, 0.0),
-                   axis_v=(0.0, 0.0, 1.0), extent_u_m=(-0.49, 0.49), extent_v_m=(-1.3, 1.3), area_m2=2.5, points=0,
-                   vertical=True)
-    checker = ScrewChecker.__new__(ScrewChecker)  # the planner's geometry only: no bus
-    checker.config = ScrewChecker.Config()
-    checker.all_patches, checker.patches = [wall_a, wall_b], [wall_a, wall_b]
+    checker, wall_a, wall_b = corner_checker(1.594, 3.6)
     by_the_corner, mid_wall = np.array([3.6, 1.58, 0.71]), np.array([3.6, 1.1, 0.71])
     assert np.allclose(checker._beside_axis(by_the_corner, wall_b), wall_b.axis_v)
     assert np.allclose(checker._beside_axis(mid_wall, wall_b), wall_b.axis_u)
