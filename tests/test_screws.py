@@ -207,8 +207,9 @@ def corner_checker(wall_a_y: float, wall_b_x: float):
 def test_a_screw_by_an_inside_corner_is_measured_against_the_wall_its_cameras_faced():
     """The fine map's planes stand up to 15 mm off the real walls, so a screw 15 mm from an inside
     corner is about as near both (seeds 7 and 11: ok screws on wall_b read along wall_a's normal,
-    grazing their own wall, came out loose). The wall is the near one facing the cameras that saw
-    the screw; without cameras, or with no near wall facing them, the nearest plane."""
+    grazing their own wall, came out loose). When two planes are about as near, the wall is the one
+    facing the cameras that saw the screw; when one is clearly nearer, or no camera is known, the
+    nearest plane."""
     from components.screws.merge import ScrewMerger
     from schemas.inspection import ScrewSighting
 
@@ -231,6 +232,15 @@ def test_a_screw_by_an_inside_corner_is_measured_against_the_wall_its_cameras_fa
     assert checker._wall_at(from_b).id == wall_b.id
     assert checker._wall_at(detection((3.55, 1.2, 1.8))).id == wall_a.id  # seen from wall_a's side
     assert checker._wall_at(detection(None)).id == wall_a.id  # no camera known: the nearest plane
+    # seed 13's screw_18 on wall_a, 2 cm from the corner: 5 mm from wall_a's plane, 27 mm from wall_b's,
+    # seen at 45 deg from both sides (facing wall_b's normal a little more): the nearest plane, clearly
+    merger = ScrewMerger()
+    on_a = (3.58, 1.6059, 0.71)
+    merger.add([ScrewSighting(capture_id="c", pixel=(0, 0), radius_px=3, probability=0.9, position_m=on_a,
+                              camera_m=tuple(np.add(on_a, (-0.3, -0.27, -0.02))))])
+    diagonal = merger.detections()[0]
+    assert abs(np.dot(diagonal.seen_from, wall_b.normal)) > abs(np.dot(diagonal.seen_from, wall_a.normal))
+    assert checker._wall_at(diagonal).id == wall_a.id
     checker.patches = [wall_a]  # wall_b not known: the one there is
     assert checker._wall_at(from_b).id == wall_a.id
 

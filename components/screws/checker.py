@@ -58,9 +58,9 @@ class ScrewChecker(StagePlanner):
                                           "this (an inside corner) is taken up and down the wall instead; the "
                                           "segmenter's planes come from the fine map's 2 cm voxels and can stand "
                                           "that far off the real wall (seed 7's wall_b: 15 mm)")
-        wall_pick_m: float = Field(0.04, gt=0, description="a patch whose plane passes this near a screw may "
-                                   "be its wall (the one facing the screw's cameras is); the fine map's "
-                                   "planes stand up to 15 mm off")
+        wall_ambiguity_m: float = Field(0.015, ge=0, description="planes this much farther from a screw than the "
+                                        "nearest may be its wall too (then the one facing its cameras is): "
+                                        "the fine map's planes stand up to 15 mm off the real walls")
         loose_mm: float = Field(1.5, gt=0, description="protruding more: loose")
         recessed_mm: float = Field(-0.6, lt=0, description="sunk deeper (negative): recessed")
         max_views: int = Field(600, ge=1)
@@ -102,18 +102,21 @@ class ScrewChecker(StagePlanner):
         return self.patches
 
     def _wall_at(self, screw: ScrewDetection) -> Patch | None:
-        """The known patch the screw is on: of those whose plane passes within ``wall_pick_m`` of it,
-        the one facing the cameras that saw it (``seen_from``), else the nearest plane. Near an
-        inside corner the nearest plane is a coin flip: the fine map's planes stand up to 15 mm off
-        the real walls, and a screw 15 mm from the corner is that near both (seeds 7 and 11's
-        screw_24 / _23 on wall_b were read along wall_a's normal, grazing their own wall: loose)."""
+        """The known patch the screw is on: the nearest plane, unless another is within
+        ``wall_ambiguity_m`` as near — then, of those, the one facing the cameras that saw it
+        (``seen_from``). Near an inside corner the nearest plane is a coin flip: the fine map's
+        planes stand up to 15 mm off the real walls, and a screw 15 mm from the corner is that near
+        both (seeds 7 and 11's screw_24 / _23 on wall_b, 12.8 / 13.8 mm and 13.3 / 14.2 mm from the
+        two planes, were read along wall_a's normal, grazing their own wall: loose). Facing alone
+        is no better: seen at 45° from both sides, seed 13's screw_18, 5 mm from wall_a's plane and
+        27 mm from wall_b's, faced wall_b's normal a little more (recessed, -9 mm)."""
         walls = self._known_patches()
         if not walls:
             return None
         p = np.array(screw.position_m)
-        off = [abs(float(np.dot(pa.normal, p) + pa.d)) for pa in walls]
-        near = [pa for pa, o in zip(walls, off) if o <= self.config.wall_pick_m]
-        if screw.seen_from is None or not near:
+        off = np.array([abs(float(np.dot(pa.normal, p) + pa.d)) for pa in walls])
+        near = [pa for pa, o in zip(walls, off) if o <= off.min() + self.config.wall_ambiguity_m]
+        if screw.seen_from is None or len(near) == 1:
             return walls[int(np.argmin(off))]
         return max(near, key=lambda pa: abs(float(np.dot(pa.normal, screw.seen_from))))
 
